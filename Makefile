@@ -1,0 +1,37 @@
+# effgrasp developer entry points. Every target creates what it needs itself.
+SHELL := /bin/bash
+PYTHON_BOOT ?= $(shell command -v python3.11 || command -v python3)
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.effgrasp-installed
+PYTEST_ARGS ?=
+
+.DEFAULT_GOAL := help
+.PHONY: help setup quickstart test test-full bench clean
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	@test -n "$(PYTHON_BOOT)" || { echo "error: python3.11 not found (pybullet ships wheels for 3.11 only)"; exit 1; }
+	@test -x $(PY) || $(PYTHON_BOOT) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+setup: $(STAMP)  ## create .venv and install effgrasp editable with its dev extra (fast when done)
+
+quickstart: setup  ## train, sample (vanilla and guided) and evaluate on the embedded synthetic dataset
+	@echo "make quickstart: coming with the framework issue (train + sample + evaluate on the embedded dataset)."
+
+test: setup  ## fast test suite (no `slow` tests), under 10 minutes on 2 cores
+	$(PY) -m pytest -m "not slow" -q $(PYTEST_ARGS)
+
+test-full: setup  ## every test, slow simulation tests included
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+bench: setup  ## benchmarks as JSON (effgrasp-bench)
+	$(VENV)/bin/effgrasp-bench
+
+clean:  ## remove caches (keeps .venv and logs/)
+	rm -rf .pytest_cache build *.egg-info src/*.egg-info .cache

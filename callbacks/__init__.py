@@ -1,0 +1,1 @@
+"""Lightning callbacks: guided sampling, simulation evaluation, rerun trajectories."""

@@ -1,0 +1,1 @@
+"""Lightning DataModules, one per grasp dataset, sharing `data_modules.base`."""
