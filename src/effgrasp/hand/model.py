@@ -1,0 +1,356 @@
+"""Batched hand model: state layout, normalisation, forward kinematics, point sets.
+
+State layout (DESIGN.md): `h = [t (3, m), r (6, first two columns of R), q (J joints, rad)]`,
+D = 9 + J (33 for ShadowHand). (t, R) place the description's root frame in the object
+frame. Every method accepts any leading shape `(..., D)`.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from .description import HandDescription, from_gymnasium_mjcf, from_urdf
+from .rotation import matrix_to_rot6d, rot6d_to_matrix
+
+__all__ = ["HandModel", "ShadowHand", "DEFAULT_TRANSLATION_BOUNDS"]
+
+#: Default translation bounds (metres, per axis) for normalisation when no dataset
+#: bounds are given: the root frame sits ~8 cm behind the palm centre and objects are
+#: up to ~20 cm across, so +-0.3 m covers every grasp with margin.
+DEFAULT_TRANSLATION_BOUNDS = (-0.3, 0.3)
+_MIN_POINTS_PER_LINK = 8
+
+
+def _allocate_by_area(areas: np.ndarray, total: int, minimum: int) -> np.ndarray:
+    """Split `total` points among meshes proportionally to area, at least `minimum` each."""
+    n = len(areas)
+    if total < n * minimum:
+        raise ValueError(f"n_surface_points={total} is too few for {n} links (need >= {n * minimum})")
+    spare = total - n * minimum
+    exact = spare * areas / areas.sum()
+    counts = np.floor(exact).astype(int)
+    # Hand the rounding remainder to the largest fractional parts so the sum is exact.
+    order = np.argsort(-(exact - counts), kind="stable")
+    counts[order[: spare - counts.sum()]] += 1
+    return counts + minimum
+
+
+class HandModel:
+    """A hand description made batched and differentiable in torch.
+
+    Args:
+        description: where joints, limits and meshes come from.
+        device: torch device of every tensor the model returns.
+        n_surface_points: points sampled by area over all link meshes.
+        seed: seed of the surface sampling (same points every run for a seed).
+        translation_bounds: normalisation bounds of t: a (lo, hi) pair for every axis, or
+            two 3-sequences. Defaults to `DEFAULT_TRANSLATION_BOUNDS`.
+        joint_bounds: (J, 2) normalisation bounds of q; defaults to the joint limits.
+    """
+
+    def __init__(
+        self,
+        description: HandDescription,
+        device: str | torch.device = "cpu",
+        n_surface_points: int = 2048,
+        seed: int = 0,
+        translation_bounds=None,
+        joint_bounds=None,
+    ) -> None:
+        self.description = description
+        self.device = torch.device(device)
+        self.dtype = torch.float32
+        self.joint_names: tuple[str, ...] = tuple(description.joint_names)
+        self.n_joints = len(self.joint_names)
+        self.dim = 9 + self.n_joints
+        # pk's Chain.to works in place; a copy keeps the shared (cached) description intact.
+        self.chain = copy.deepcopy(description.chain).to(dtype=self.dtype, device=self.device)
+        self.joint_limits = torch.as_tensor(description.joint_limits, dtype=self.dtype, device=self.device)
+
+        chain_order = list(self.chain.get_joint_parameter_names())
+        missing = set(self.joint_names) ^ set(chain_order)
+        if missing:
+            raise ValueError(f"{description.source}: chain joints and description joints differ: {sorted(missing)}")
+        # State order -> chain order (identical for both ShadowHand files; kept general).
+        self._chain_perm = torch.tensor([self.joint_names.index(n) for n in chain_order], device=self.device)
+        self._frame_index = dict(self.chain.frame_to_idx)
+
+        self._links = [name for name in description.link_meshes if name in self._frame_index]
+        self._link_frames = torch.tensor([self._frame_index[n] for n in self._links], device=self.device)
+        self._sample_surface(n_surface_points, seed)
+        self._build_keypoints()
+        self.set_bounds(translation_bounds, joint_bounds)
+
+    # ------------------------------------------------------------------ construction
+    def _sample_surface(self, n_points: int, seed: int) -> None:
+        meshes = [self.description.link_meshes[n] for n in self._links]
+        counts = _allocate_by_area(np.array([m.area for m in meshes]), n_points, _MIN_POINTS_PER_LINK)
+        pts, nrm, owner = [], [], []
+        for i, (mesh, count) in enumerate(zip(meshes, counts)):
+            p, face = trimesh.sample.sample_surface(mesh, int(count), seed=seed + i)
+            pts.append(np.asarray(p, dtype=np.float32))
+            nrm.append(np.asarray(mesh.face_normals[face], dtype=np.float32))
+            owner.append(np.full(int(count), i))
+        self.n_surface_points = int(counts.sum())
+        self._surface_counts = [int(c) for c in counts]
+        self._surface_local = [torch.from_numpy(p).to(self.device) for p in pts]
+        self._normal_local = [torch.from_numpy(n).to(self.device) for n in nrm]
+        #: (N,) index into `surface_links` of the link that owns each surface point.
+        self.surface_link_index = torch.from_numpy(np.concatenate(owner)).to(self.device)
+
+    def _build_keypoints(self) -> None:
+        specs = [k for k in self.description.keypoints if k.link in self._frame_index]
+        self.keypoint_specs = tuple(specs)
+        self._kp_frames = torch.tensor([self._frame_index[k.link] for k in specs], device=self.device)
+        self._kp_local = torch.tensor([k.local for k in specs], dtype=self.dtype, device=self.device)
+        names = sorted({k.link for k in specs}, key=[k.link for k in specs].index)
+        #: (M,) index of each keypoint's link in `keypoint_links` (pairs on one link are rigid).
+        self.keypoint_link_index = torch.tensor([names.index(k.link) for k in specs], device=self.device)
+        self.keypoint_links = tuple(names)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def surface_links(self) -> tuple[str, ...]:
+        """Names of the links that carry surface points, in point order."""
+        return tuple(self._links)
+
+    @property
+    def mjcf_path(self) -> Path:
+        """The description file in use (the MJCF for the default ShadowHand)."""
+        return Path(self.description.source)
+
+    @property
+    def n_keypoints(self) -> int:
+        return len(self.keypoint_specs)
+
+    def record(self) -> dict:
+        """The hand description summary to store next to states."""
+        return self.description.record()
+
+    def to(self, device: str | torch.device) -> "HandModel":
+        """Move every tensor of the model to `device` (returns self)."""
+        self.device = torch.device(device)
+        self.chain = self.chain.to(device=self.device)
+        for name in ("joint_limits", "_chain_perm", "_link_frames", "surface_link_index", "_kp_frames",
+                     "_kp_local", "keypoint_link_index", "lower", "upper"):
+            setattr(self, name, getattr(self, name).to(self.device))
+        self._surface_local = [p.to(self.device) for p in self._surface_local]
+        self._normal_local = [n.to(self.device) for n in self._normal_local]
+        return self
+
+    # ------------------------------------------------------------------ normalisation
+    def set_bounds(self, translation_bounds=None, joint_bounds=None) -> None:
+        """Set the per-dimension bounds that `normalize` maps to [-1, 1].
+
+        Args:
+            translation_bounds: (lo, hi) scalars for all axes, or a (2, 3) array-like
+                [[lo_x, lo_y, lo_z], [hi_x, hi_y, hi_z]]. None: `DEFAULT_TRANSLATION_BOUNDS`.
+            joint_bounds: (J, 2) array-like [lower, upper] per joint. None: joint limits.
+
+        Raises:
+            ValueError: if a bound has the wrong shape or lower >= upper somewhere.
+        """
+        tb = torch.as_tensor(DEFAULT_TRANSLATION_BOUNDS if translation_bounds is None else translation_bounds,
+                             dtype=self.dtype, device=self.device)
+        if tb.shape == (2,):
+            tb = tb[:, None].expand(2, 3)
+        if tb.shape != (2, 3):
+            raise ValueError(f"translation_bounds must be (lo, hi) or shaped (2, 3), got {tuple(tb.shape)}")
+        jb = self.joint_limits if joint_bounds is None else torch.as_tensor(joint_bounds, dtype=self.dtype,
+                                                                              device=self.device)
+        if jb.shape != (self.n_joints, 2):
+            raise ValueError(f"joint_bounds must be shaped ({self.n_joints}, 2), got {tuple(jb.shape)}")
+        ones = torch.ones(6, dtype=self.dtype, device=self.device)
+        self.lower = torch.cat([tb[0], -ones, jb[:, 0]])
+        self.upper = torch.cat([tb[1], ones, jb[:, 1]])
+        if not bool((self.upper > self.lower).all()):
+            bad = torch.nonzero(self.upper <= self.lower).flatten().tolist()
+            raise ValueError(f"normalisation bounds have lower >= upper at state dims {bad}")
+
+    def normalize(self, h: torch.Tensor) -> torch.Tensor:
+        """Map states to the network's space: t and q linearly to [-1, 1], r unchanged.
+
+        Args:
+            h: (..., D) de-normalised states.
+
+        Returns:
+            (..., D) normalised states.
+        """
+        h = self.check_state(h, allow_nan=True)
+        return 2.0 * (h - self.lower) / (self.upper - self.lower) - 1.0
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        """Inverse of `normalize`: (..., D) -> (..., D)."""
+        x = self.check_state(x, allow_nan=True)
+        return (x + 1.0) * 0.5 * (self.upper - self.lower) + self.lower
+
+    # ------------------------------------------------------------------ state helpers
+    def check_state(self, h: torch.Tensor, allow_nan: bool = False) -> torch.Tensor:
+        """Validate a state tensor and move it to the model's device and dtype.
+
+        Raises:
+            ValueError: if the last dimension is not D, or (unless allowed) h has NaN/inf.
+        """
+        if not isinstance(h, torch.Tensor):
+            h = torch.as_tensor(h)
+        if h.ndim == 0 or h.shape[-1] != self.dim:
+            raise ValueError(f"hand state must be shaped (..., {self.dim}) "
+                             f"[t(3), rot6d(6), q({self.n_joints})], got {tuple(h.shape)}")
+        h = h.to(device=self.device, dtype=self.dtype)
+        if not allow_nan and not bool(torch.isfinite(h).all()):
+            rows = torch.nonzero(~torch.isfinite(h.reshape(-1, self.dim)).all(-1)).flatten()[:10].tolist()
+            raise ValueError(f"hand state has NaN/inf values (flattened rows {rows})")
+        return h
+
+    def split_state(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(..., D) -> translation (..., 3), rotation matrix (..., 3, 3), joints (..., J)."""
+        return h[..., :3], rot6d_to_matrix(h[..., 3:9]), h[..., 9:]
+
+    def make_state(self, translation: torch.Tensor, rotation: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+        """Assemble states from translation (..., 3), rotation (..., 3, 3), joints (..., J)."""
+        return torch.cat([translation, matrix_to_rot6d(rotation), joints], dim=-1)
+
+    def rest_state(self, n: int = 1) -> torch.Tensor:
+        """(n, D) states at the origin, identity rotation, joints at zero clamped into
+        their limits (an open, flat hand)."""
+        q = torch.zeros(n, self.n_joints, dtype=self.dtype, device=self.device)
+        q = torch.maximum(torch.minimum(q, self.joint_limits[:, 1]), self.joint_limits[:, 0])
+        rot = torch.eye(3, dtype=self.dtype, device=self.device).expand(n, 3, 3)
+        return self.make_state(torch.zeros(n, 3, dtype=self.dtype, device=self.device), rot, q)
+
+    # ------------------------------------------------------------------ kinematics
+    def _frames(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Base rotation (N,3,3), base translation (N,3), chain frames (F,N,4,4) for flat h."""
+        t, rot, q = self.split_state(h)
+        frames = self.chain.forward_kinematics_tensor(q[:, self._chain_perm])
+        return rot, t, frames
+
+    def _flat(self, h: torch.Tensor) -> tuple[torch.Tensor, tuple[int, ...]]:
+        h = self.check_state(h)
+        lead = tuple(h.shape[:-1])
+        return h.reshape(-1, self.dim), lead
+
+    def link_transforms(self, h: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Pose of every frame of the chain in the object frame.
+
+        Args:
+            h: (..., D) states.
+
+        Returns:
+            dict link name -> (..., 4, 4) homogeneous transforms.
+        """
+        flat, lead = self._flat(h)
+        rot, t, frames = self._frames(flat)
+        base = torch.eye(4, dtype=self.dtype, device=self.device).repeat(flat.shape[0], 1, 1)
+        base[:, :3, :3], base[:, :3, 3] = rot, t
+        world = base.unsqueeze(0) @ frames  # (F, N, 4, 4)
+        return {name: world[i].reshape(*lead, 4, 4) for name, i in self._frame_index.items()}
+
+    def _world_rigid(self, flat: torch.Tensor, frame_ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rotations (L,N,3,3) and translations (L,N,3) of the selected frames, base folded in."""
+        rot, t, frames = self._frames(flat)
+        sel = frames[frame_ids]  # (L, N, 4, 4)
+        r_w = rot.unsqueeze(0) @ sel[..., :3, :3]
+        t_w = (rot.unsqueeze(0) @ sel[..., :3, 3:4]).squeeze(-1) + t.unsqueeze(0)
+        return r_w, t_w
+
+    def surface_points(self, h: torch.Tensor, return_normals: bool = False):
+        """Hand surface points (sampled by area on the link meshes) in the object frame.
+
+        Args:
+            h: (..., D) states.
+            return_normals: also return the outward normals at those points.
+
+        Returns:
+            (..., N, 3) points, and (..., N, 3) unit normals when asked.
+        """
+        flat, lead = self._flat(h)
+        r_w, t_w = self._world_rigid(flat, self._link_frames)
+        # One matmul per link with the base pose folded into the link transform: a
+        # per-point gather of 4x4 transforms measured ~8x slower.
+        pts = [self._surface_local[i] @ r_w[i].transpose(1, 2) + t_w[i].unsqueeze(1) for i in range(len(self._links))]
+        points = torch.cat(pts, dim=1).reshape(*lead, self.n_surface_points, 3)
+        if not return_normals:
+            return points
+        nrm = [self._normal_local[i] @ r_w[i].transpose(1, 2) for i in range(len(self._links))]
+        return points, torch.cat(nrm, dim=1).reshape(*lead, self.n_surface_points, 3)
+
+    def keypoints(self, h: torch.Tensor) -> torch.Tensor:
+        """Keypoints (a centre per phalanx plus fingertips) in the object frame.
+
+        Args:
+            h: (..., D) states.
+
+        Returns:
+            (..., M, 3) keypoints, M = `n_keypoints` (20 for ShadowHand).
+        """
+        flat, lead = self._flat(h)
+        r_w, t_w = self._world_rigid(flat, self._kp_frames)  # (M, N, 3, 3), (M, N, 3)
+        kp = (r_w @ self._kp_local[:, None, :, None]).squeeze(-1) + t_w  # (M, N, 3)
+        return kp.transpose(0, 1).reshape(*lead, self.n_keypoints, 3)
+
+    def mesh(self, h: torch.Tensor) -> trimesh.Trimesh:
+        """The posed visual mesh of one hand.
+
+        Args:
+            h: (D,) or (1, D) state.
+
+        Returns:
+            A trimesh of all link meshes in the object frame.
+        """
+        h = self.check_state(h)
+        if h.reshape(-1, self.dim).shape[0] != 1:
+            raise ValueError(f"mesh() takes one state, got shape {tuple(h.shape)}")
+        flat = h.reshape(1, self.dim)
+        r_w, t_w = self._world_rigid(flat, self._link_frames)
+        parts = []
+        for i, name in enumerate(self._links):
+            mat = np.eye(4)
+            mat[:3, :3] = r_w[i, 0].detach().cpu().double().numpy()
+            mat[:3, 3] = t_w[i, 0].detach().cpu().double().numpy()
+            parts.append(self.description.link_meshes[name].copy().apply_transform(mat))
+        return trimesh.util.concatenate(parts)
+
+
+class ShadowHand(HandModel):
+    """The ShadowHand of gymnasium-robotics (default) or of a user's URDF.
+
+    Args:
+        device: torch device.
+        n_surface_points: surface points sampled by area over the links (forearm excluded).
+        seed: surface sampling seed.
+        urdf_path: load this URDF instead of the gymnasium-robotics MJCF (e.g. DGA's
+            `sr_grasp_description`); its joints then keep the URDF's names and order.
+        translation_bounds: see `HandModel.set_bounds`.
+        joint_bounds: see `HandModel.set_bounds`.
+    """
+
+    def __init__(
+        self,
+        device: str | torch.device = "cpu",
+        n_surface_points: int = 2048,
+        seed: int = 0,
+        urdf_path: str | Path | None = None,
+        translation_bounds=None,
+        joint_bounds=None,
+    ) -> None:
+        description = from_urdf(urdf_path) if urdf_path is not None else _cached_gymnasium_description()
+        super().__init__(description, device=device, n_surface_points=n_surface_points, seed=seed,
+                         translation_bounds=translation_bounds, joint_bounds=joint_bounds)
+
+
+_GYM_DESCRIPTION: HandDescription | None = None
+
+
+def _cached_gymnasium_description() -> HandDescription:
+    # Building the description compiles the MJCF and converts meshes (~0.3 s); hands
+    # are created often (tests, workers), the description never changes in a process.
+    global _GYM_DESCRIPTION
+    if _GYM_DESCRIPTION is None:
+        _GYM_DESCRIPTION = from_gymnasium_mjcf()
+    return _GYM_DESCRIPTION
