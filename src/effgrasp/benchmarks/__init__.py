@@ -1,0 +1,1 @@
+"""Benchmarks behind `effgrasp-bench`; each module has `run(...) -> dict`."""

@@ -1,0 +1,1 @@
+"""Physics energies (ERF, SPF, SRF) for guidance and evaluation."""

@@ -1,0 +1,1 @@
+"""Probability path, ODE solvers, energy-field guidance, diffusion baseline."""

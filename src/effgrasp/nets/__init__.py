@@ -1,0 +1,1 @@
+"""Point-cloud encoder and U-Net velocity / noise networks."""

@@ -1,0 +1,1 @@
+"""Rerun recording of objects, hands and sampling trajectories."""
