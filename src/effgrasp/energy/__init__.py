@@ -1,1 +1,17 @@
-"""Physics energies (ERF, SPF, SRF) for guidance and evaluation."""
+"""Physics energies (ERF, SPF, SRF) in the paper's and DGA's forms, and their weighted sum."""
+
+from .physics import VARIANTS, EnergyTerms, PhysicsEnergy
+from .terms import erf_eff, erf_original, nearest_point_distance, spf_eff, spf_original, srf_eff, srf_original
+
+__all__ = [
+    "VARIANTS",
+    "EnergyTerms",
+    "PhysicsEnergy",
+    "erf_eff",
+    "erf_original",
+    "nearest_point_distance",
+    "spf_eff",
+    "spf_original",
+    "srf_eff",
+    "srf_original",
+]

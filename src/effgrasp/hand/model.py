@@ -8,6 +8,7 @@ frame. Every method accepts any leading shape `(..., D)`.
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ import trimesh
 from .description import HandDescription, from_gymnasium_mjcf, from_urdf
 from .rotation import matrix_to_rot6d, rot6d_to_matrix
 
-__all__ = ["HandModel", "ShadowHand", "DEFAULT_TRANSLATION_BOUNDS"]
+__all__ = ["HandModel", "HandPoints", "ShadowHand", "DEFAULT_TRANSLATION_BOUNDS"]
 
 #: Default translation bounds (metres, per axis) for normalisation when no dataset
 #: bounds are given: the root frame sits ~8 cm behind the palm centre and objects are
@@ -38,6 +39,21 @@ def _allocate_by_area(areas: np.ndarray, total: int, minimum: int) -> np.ndarray
     order = np.argsort(-(exact - counts), kind="stable")
     counts[order[: spare - counts.sum()]] += 1
     return counts + minimum
+
+
+@dataclass(frozen=True)
+class HandPoints:
+    """Point sets of posed hands (object frame, metres).
+
+    Attributes:
+        surface: (..., N, 3) surface points.
+        keypoints: (..., M, 3) keypoints.
+        palm: (..., 3) palm centre.
+    """
+
+    surface: torch.Tensor
+    keypoints: torch.Tensor
+    palm: torch.Tensor
 
 
 class HandModel:
@@ -98,8 +114,9 @@ class HandModel:
             owner.append(np.full(int(count), i))
         self.n_surface_points = int(counts.sum())
         self._surface_counts = [int(c) for c in counts]
-        self._surface_local = [torch.from_numpy(p).to(self.device) for p in pts]
-        self._normal_local = [torch.from_numpy(n).to(self.device) for n in nrm]
+        # Stored transposed, (3, n_link), the layout the per-link GEMM wants.
+        self._surface_local_t = [torch.from_numpy(p.T.copy()).to(self.device) for p in pts]
+        self._normal_local_t = [torch.from_numpy(n.T.copy()).to(self.device) for n in nrm]
         #: (N,) index into `surface_links` of the link that owns each surface point.
         self.surface_link_index = torch.from_numpy(np.concatenate(owner)).to(self.device)
 
@@ -112,6 +129,37 @@ class HandModel:
         #: (M,) index of each keypoint's link in `keypoint_links` (pairs on one link are rigid).
         self.keypoint_link_index = torch.tensor([names.index(k.link) for k in specs], device=self.device)
         self.keypoint_links = tuple(names)
+        self.keypoint_pair_mask = self._self_collision_pairs(names)
+        # The palm centre (centre of the palm mesh's bounds) anchors the hand centre of the
+        # surface pulling energy; descriptions without a "palm" link use the first link.
+        palm = "palm" if "palm" in self.description.link_meshes else self._links[0]
+        self.palm_link = palm
+        self._palm_frame = torch.tensor([self._frame_index[palm]], device=self.device)
+        self._palm_local = torch.tensor(self.description.link_meshes[palm].bounds.mean(axis=0),
+                                        dtype=self.dtype, device=self.device)
+
+    def _self_collision_pairs(self, links: list[str]) -> torch.Tensor:
+        """(M, M) bool, True for keypoint pairs i < j that can collide.
+
+        Pairs on one link are rigid, and pairs on adjacent phalanges (a link and its
+        nearest keypoint-carrying ancestor) sit within a few centimetres of each other by
+        construction whenever the joint between them flexes: neither says anything about
+        self-penetration, so both are excluded.
+        """
+        idx_to_frame = {i: n for n, i in self._frame_index.items()}
+        nearest_parent = {}
+        for link in links:
+            path = self.chain.parents_indices[self._frame_index[link]].tolist()[:-1]
+            ancestors = [idx_to_frame[i] for i in reversed(path) if idx_to_frame[i] in links]
+            nearest_parent[link] = ancestors[0] if ancestors else None
+        kp_links = [k.link for k in self.keypoint_specs]
+        m = len(kp_links)
+        mask = torch.zeros(m, m, dtype=torch.bool)
+        for i in range(m):
+            for j in range(i + 1, m):
+                a, b = kp_links[i], kp_links[j]
+                mask[i, j] = a != b and nearest_parent[a] != b and nearest_parent[b] != a
+        return mask.to(self.device)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -137,10 +185,11 @@ class HandModel:
         self.device = torch.device(device)
         self.chain = self.chain.to(device=self.device)
         for name in ("joint_limits", "_chain_perm", "_link_frames", "surface_link_index", "_kp_frames",
-                     "_kp_local", "keypoint_link_index", "lower", "upper"):
+                     "_kp_local", "keypoint_link_index", "keypoint_pair_mask", "_palm_frame", "_palm_local",
+                     "lower", "upper"):
             setattr(self, name, getattr(self, name).to(self.device))
-        self._surface_local = [p.to(self.device) for p in self._surface_local]
-        self._normal_local = [n.to(self.device) for n in self._normal_local]
+        self._surface_local_t = [p.to(self.device) for p in self._surface_local_t]
+        self._normal_local_t = [n.to(self.device) for n in self._normal_local_t]
         return self
 
     # ------------------------------------------------------------------ normalisation
@@ -248,15 +297,17 @@ class HandModel:
         rot, t, frames = self._frames(flat)
         base = torch.eye(4, dtype=self.dtype, device=self.device).repeat(flat.shape[0], 1, 1)
         base[:, :3, :3], base[:, :3, 3] = rot, t
-        world = base.unsqueeze(0) @ frames  # (F, N, 4, 4)
+        world = torch.einsum("nij,fnjk->fnik", base, frames)  # (F, N, 4, 4)
         return {name: world[i].reshape(*lead, 4, 4) for name, i in self._frame_index.items()}
 
     def _world_rigid(self, flat: torch.Tensor, frame_ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Rotations (L,N,3,3) and translations (L,N,3) of the selected frames, base folded in."""
         rot, t, frames = self._frames(flat)
         sel = frames[frame_ids]  # (L, N, 4, 4)
-        r_w = rot.unsqueeze(0) @ sel[..., :3, :3]
-        t_w = (rot.unsqueeze(0) @ sel[..., :3, 3:4]).squeeze(-1) + t.unsqueeze(0)
+        # einsum, not broadcasting `@`: torch's CPU matmul over broadcast batches of 3x3
+        # matrices materialises the expansion and measured ~10x slower here.
+        r_w = torch.einsum("nij,lnjk->lnik", rot, sel[..., :3, :3])
+        t_w = torch.einsum("nij,lnj->lni", rot, sel[..., :3, 3]) + t.unsqueeze(0)
         return r_w, t_w
 
     def surface_points(self, h: torch.Tensor, return_normals: bool = False):
@@ -271,14 +322,18 @@ class HandModel:
         """
         flat, lead = self._flat(h)
         r_w, t_w = self._world_rigid(flat, self._link_frames)
-        # One matmul per link with the base pose folded into the link transform: a
-        # per-point gather of 4x4 transforms measured ~8x slower.
-        pts = [self._surface_local[i] @ r_w[i].transpose(1, 2) + t_w[i].unsqueeze(1) for i in range(len(self._links))]
-        points = torch.cat(pts, dim=1).reshape(*lead, self.n_surface_points, 3)
+        n = flat.shape[0]
+        # One GEMM per link, (N*3, 3) @ (3, n_link), with the base pose folded into the
+        # link transform: a per-point gather of 4x4 transforms measured ~8x slower, and
+        # batched (N, n_link, 3) @ (N, 3, 3) matmuls ~15x slower on the CPU.
+        pts = torch.cat([(r_w[i].reshape(n * 3, 3) @ self._surface_local_t[i]).reshape(n, 3, -1)
+                         + t_w[i].unsqueeze(-1) for i in range(len(self._links))], dim=2)
+        points = pts.transpose(1, 2).reshape(*lead, self.n_surface_points, 3)
         if not return_normals:
             return points
-        nrm = [self._normal_local[i] @ r_w[i].transpose(1, 2) for i in range(len(self._links))]
-        return points, torch.cat(nrm, dim=1).reshape(*lead, self.n_surface_points, 3)
+        nrm = torch.cat([(r_w[i].reshape(n * 3, 3) @ self._normal_local_t[i]).reshape(n, 3, -1)
+                         for i in range(len(self._links))], dim=2)
+        return points, nrm.transpose(1, 2).reshape(*lead, self.n_surface_points, 3)
 
     def keypoints(self, h: torch.Tensor) -> torch.Tensor:
         """Keypoints (a centre per phalanx plus fingertips) in the object frame.
@@ -291,8 +346,36 @@ class HandModel:
         """
         flat, lead = self._flat(h)
         r_w, t_w = self._world_rigid(flat, self._kp_frames)  # (M, N, 3, 3), (M, N, 3)
-        kp = (r_w @ self._kp_local[:, None, :, None]).squeeze(-1) + t_w  # (M, N, 3)
+        kp = torch.einsum("mnij,mj->mni", r_w, self._kp_local) + t_w  # (M, N, 3)
         return kp.transpose(0, 1).reshape(*lead, self.n_keypoints, 3)
+
+    def point_sets(self, h: torch.Tensor) -> "HandPoints":
+        """Surface points, keypoints and palm centre from one forward-kinematics pass.
+
+        The energies need all three for every proposal of every guidance step; one FK
+        pass instead of three.
+
+        Args:
+            h: (..., D) states.
+
+        Returns:
+            HandPoints with surface (..., N, 3), keypoints (..., M, 3), palm (..., 3).
+        """
+        flat, lead = self._flat(h)
+        n = flat.shape[0]
+        rot, t, frames = self._frames(flat)
+        frames_r = torch.einsum("nij,fnjk->fnik", rot, frames[..., :3, :3])
+        frames_t = torch.einsum("nij,fnj->fni", rot, frames[..., :3, 3]) + t.unsqueeze(0)
+        r_s, t_s = frames_r[self._link_frames], frames_t[self._link_frames]
+        surface = torch.cat([(r_s[i].reshape(n * 3, 3) @ self._surface_local_t[i]).reshape(n, 3, -1)
+                             + t_s[i].unsqueeze(-1) for i in range(len(self._links))], dim=2).transpose(1, 2)
+        kp = torch.einsum("mnij,mj->mni", frames_r[self._kp_frames], self._kp_local) + frames_t[self._kp_frames]
+        palm = torch.einsum("nij,j->ni", frames_r[self._palm_frame[0]], self._palm_local) + frames_t[self._palm_frame[0]]
+        return HandPoints(
+            surface=surface.reshape(*lead, self.n_surface_points, 3),
+            keypoints=kp.transpose(0, 1).reshape(*lead, self.n_keypoints, 3),
+            palm=palm.reshape(*lead, 3),
+        )
 
     def mesh(self, h: torch.Tensor) -> trimesh.Trimesh:
         """The posed visual mesh of one hand.

@@ -1,0 +1,136 @@
+"""The weighted physics energy E = w_ERF E_ERF + w_SPF E_SPF + w_SRF E_SRF (paper Eq. 10)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from . import terms
+
+__all__ = ["EnergyTerms", "PhysicsEnergy", "VARIANTS"]
+
+VARIANTS = ("eff", "original")
+
+
+@dataclass(frozen=True)
+class EnergyTerms:
+    """Energy of a batch of grasps; every field is shaped like the states' leading dims.
+
+    Attributes:
+        total: weighted sum of the enabled terms.
+        erf: external-penetration term (metres), unweighted.
+        spf: surface-pulling term (metres), unweighted.
+        srf: self-penetration term (sum of metres), unweighted.
+    """
+
+    total: torch.Tensor
+    erf: torch.Tensor
+    spf: torch.Tensor
+    srf: torch.Tensor
+
+    def means(self) -> dict[str, float]:
+        """Batch means of every term, for logging."""
+        return {k: float(getattr(self, k).detach().float().mean()) for k in ("total", "erf", "spf", "srf")}
+
+
+class PhysicsEnergy:
+    """The physics energy of grasps on an object, paper Sec. 2.2.
+
+    Called as `energy(hand, obj, h)` with a `HandModel`, an `ObjectModel` and states
+    `h (..., D)` (de-normalised, object frame). Disabled terms are not computed and
+    read as zeros.
+
+    Hand centre of the SPF (c_hand): the mean of the five fingertip keypoints and the
+    palm centre. In an enclosing grasp that point lies inside the object near its
+    centre, so pulling it to the object centre (c_obj, the mean of the object's point
+    cloud) closes the hand around the object, where the palm centre alone would be
+    pulled into the object.
+
+    Args:
+        w_erf, w_spf, w_srf: term weights (paper: 0.4 each).
+        variant: "eff" (the paper's forms, Eqs. 7-9) or "original" (DGA's forms, the
+            paper's ablation line f: mean-of-max signed penetration from nearest
+            object points and normals, thresholded surface pulling, DGA's pair sum).
+        use_erf, use_spf, use_srf: switch each term on or off (ablation lines a-e).
+        tau_self: SRF safety distance, metres (DGA: 0.02).
+        top_k: K of the SPF's Top-K contact refinement.
+        spf_threshold: distance under which the original SPF counts a point, metres.
+
+    Raises:
+        ValueError: unknown variant, negative weight, non-positive tau_self or top_k.
+    """
+
+    def __init__(
+        self,
+        w_erf: float = 0.4,
+        w_spf: float = 0.4,
+        w_srf: float = 0.4,
+        variant: str = "eff",
+        use_erf: bool = True,
+        use_spf: bool = True,
+        use_srf: bool = True,
+        tau_self: float = 0.02,
+        top_k: int = 20,
+        spf_threshold: float = 0.02,
+    ) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"energy variant must be one of {VARIANTS}, got {variant!r}")
+        for name, w in (("w_erf", w_erf), ("w_spf", w_spf), ("w_srf", w_srf)):
+            if not w >= 0:
+                raise ValueError(f"{name} must be >= 0, got {w}")
+        if not tau_self > 0:
+            raise ValueError(f"tau_self must be > 0 (metres), got {tau_self}")
+        if int(top_k) < 1:
+            raise ValueError(f"top_k must be >= 1, got {top_k}")
+        self.w_erf, self.w_spf, self.w_srf = float(w_erf), float(w_spf), float(w_srf)
+        self.variant = variant
+        self.use_erf, self.use_spf, self.use_srf = bool(use_erf), bool(use_spf), bool(use_srf)
+        self.tau_self = float(tau_self)
+        self.top_k = int(top_k)
+        self.spf_threshold = float(spf_threshold)
+
+    def __repr__(self) -> str:
+        on = [n for n, u in (("erf", self.use_erf), ("spf", self.use_spf), ("srf", self.use_srf)) if u]
+        return (f"PhysicsEnergy(variant={self.variant!r}, w=({self.w_erf}, {self.w_spf}, {self.w_srf}), "
+                f"terms={on}, tau_self={self.tau_self}, top_k={self.top_k})")
+
+    def config(self) -> dict:
+        """The settings, for run records and grasp files."""
+        return {
+            "variant": self.variant, "w_erf": self.w_erf, "w_spf": self.w_spf, "w_srf": self.w_srf,
+            "use_erf": self.use_erf, "use_spf": self.use_spf, "use_srf": self.use_srf,
+            "tau_self": self.tau_self, "top_k": self.top_k, "spf_threshold": self.spf_threshold,
+        }
+
+    def __call__(self, hand, obj, h: torch.Tensor) -> EnergyTerms:
+        """Energies of states `h (..., D)` on object `obj`.
+
+        Returns:
+            EnergyTerms, each field shaped `h.shape[:-1]`.
+        """
+        pts = hand.point_sets(h)
+        zero = torch.zeros(pts.palm.shape[:-1], dtype=pts.palm.dtype, device=pts.palm.device)
+        obj_points = obj.points.to(pts.surface.device, pts.surface.dtype)
+        erf = spf = srf = zero
+        if self.variant == "eff":
+            need_sdf = self.use_erf or self.use_spf
+            hand_sdf = obj.sdf(pts.surface) if need_sdf else None
+            if self.use_erf:
+                erf = terms.erf_eff(hand_sdf)
+            if self.use_spf:
+                tips = pts.keypoints[..., [i for i, k in enumerate(hand.keypoint_specs) if k.kind == "tip"], :]
+                centre = torch.cat([tips, pts.palm.unsqueeze(-2)], dim=-2).mean(dim=-2)
+                spf = terms.spf_eff(pts.surface, hand_sdf, centre, obj_points, obj_points.mean(dim=0), self.top_k)
+            if self.use_srf:
+                srf = terms.srf_eff(pts.keypoints, hand.keypoint_pair_mask, self.tau_self)
+        else:
+            if self.use_erf:
+                normals = obj.normals.to(pts.surface.device, pts.surface.dtype)
+                erf = terms.erf_original(pts.surface, obj_points, normals)
+            if self.use_spf:
+                spf = terms.spf_original(pts.surface, obj_points, self.spf_threshold)
+            if self.use_srf:
+                srf = terms.srf_original(pts.keypoints, self.tau_self)
+        total = self.w_erf * erf + self.w_spf * spf + self.w_srf * srf
+        return EnergyTerms(total=total, erf=erf, spf=spf, srf=srf)
