@@ -1,0 +1,64 @@
+"""`effgrasp-bench`: run the benchmarks and print one JSON document on stdout.
+
+Each benchmark is a module `effgrasp.benchmarks.<name>` with a `run(**kwargs) -> dict`.
+Progress goes to stderr so that stdout stays valid JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import pkgutil
+import sys
+import time
+
+from .. import benchmarks
+from ..benchmarks.timing import machine_info
+
+__all__ = ["available_benchmarks", "main"]
+
+_HELPERS = {"timing"}
+
+
+def available_benchmarks() -> list[str]:
+    """Names of the benchmark modules that ship with this install."""
+    names = [m.name for m in pkgutil.iter_modules(benchmarks.__path__) if m.name not in _HELPERS]
+    order = ["hand", "sdf", "energy", "sim", "sampler"]
+    return sorted(names, key=lambda n: (order.index(n) if n in order else len(order), n))
+
+
+def main(argv: list[str] | None = None) -> int:
+    known = available_benchmarks()
+    parser = argparse.ArgumentParser(prog="effgrasp-bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--only", default=",".join(known),
+                        help=f"comma-separated benchmarks to run (default: all of {','.join(known)})")
+    parser.add_argument("--device", default="cpu", help="torch device for the tensor benchmarks (cpu, cuda)")
+    parser.add_argument("--out", default=None, help="also write the JSON to this file")
+    args = parser.parse_args(argv)
+
+    chosen = [n.strip() for n in args.only.split(",") if n.strip()]
+    unknown = [n for n in chosen if n not in known]
+    if unknown:
+        parser.error(f"unknown benchmark(s) {', '.join(unknown)}; available: {', '.join(known)}")
+
+    results = {}
+    for name in chosen:
+        print(f"[effgrasp-bench] {name} ...", file=sys.stderr, flush=True)
+        start = time.perf_counter()
+        module = importlib.import_module(f"{benchmarks.__name__}.{name}")
+        kwargs = {"device": args.device} if "device" in module.run.__code__.co_varnames else {}
+        results[name] = module.run(**kwargs)
+        results[name]["wall_s"] = time.perf_counter() - start
+    doc = {"machine": machine_info(), "results": results}
+    text = json.dumps(doc, indent=2)
+    print(text)
+    if args.out:
+        from pathlib import Path
+
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
