@@ -16,6 +16,7 @@ import torch
 import trimesh
 
 from .description import HandDescription, from_gymnasium_mjcf, from_urdf
+from .normalization import denormalize, normalize
 from .rotation import matrix_to_rot6d, rot6d_to_matrix
 
 __all__ = ["HandModel", "HandPoints", "ShadowHand", "DEFAULT_TRANSLATION_BOUNDS"]
@@ -230,13 +231,11 @@ class HandModel:
         Returns:
             (..., D) normalised states.
         """
-        h = self.check_state(h, allow_nan=True)
-        return 2.0 * (h - self.lower) / (self.upper - self.lower) - 1.0
+        return normalize(self.check_state(h, allow_nan=True), self.lower, self.upper)
 
     def denormalize(self, x: torch.Tensor) -> torch.Tensor:
         """Inverse of `normalize`: (..., D) -> (..., D)."""
-        x = self.check_state(x, allow_nan=True)
-        return (x + 1.0) * 0.5 * (self.upper - self.lower) + self.lower
+        return denormalize(self.check_state(x, allow_nan=True), self.lower, self.upper)
 
     # ------------------------------------------------------------------ state helpers
     def check_state(self, h: torch.Tensor, allow_nan: bool = False) -> torch.Tensor:

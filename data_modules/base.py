@@ -1,0 +1,387 @@
+"""The shared grasp DataModule: DGA-layout files in, normalised (object, grasp) batches out.
+
+Every dataset module subclasses `GraspDataModule` and says only what differs: file names,
+how its point clouds relate to the per-grasp scale, where its splits and meshes are.
+
+Batch (dict), for batch size B, P object points, D = 33 (`rotation: state`) or 27
+(`rotation: object`):
+- `state` (B, D): normalised hand state the network sees;
+- `raw_state` (B, 33): de-normalised canonical-frame state `[t, rot6d(R), q]`;
+- `points`, `normals` (B, P, 3): object points and normals in the frame of `state`;
+- `rotation` (B, 3, 3): the rotation applied to the object (identity in state mode);
+- `object_name` (list of B str), `object_index` (B,), `scale` (B,).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from effgrasp.hand.normalization import (
+    DGA_JOINT_LOWER,
+    DGA_JOINT_UPPER,
+    DGA_TRANSLATION_LOWER,
+    DGA_TRANSLATION_UPPER,
+    denormalize,
+    normalize,
+)
+from effgrasp.hand.rotation import rot6d_to_matrix
+from effgrasp.io.dga import GraspRecords, read_dga_grasps, read_object_pcds, read_split_json
+
+__all__ = ["GraspDataModule", "GraspDataset", "DatasetError", "ObjectEntry", "ROTATION_MODES", "BOUNDS"]
+
+ROTATION_MODES = ("state", "object")
+BOUNDS = ("hand", "dga", "data")
+SPLITS = ("train", "val", "test")
+
+
+class DatasetError(FileNotFoundError):
+    """A dataset root or file is missing; the message says what was expected and from where."""
+
+
+@dataclass(frozen=True)
+class ObjectEntry:
+    """One object of a split, as callbacks and evaluators need it.
+
+    Attributes:
+        name: object name as in the grasp file.
+        mesh_path: its mesh (may not exist for datasets shipped without meshes).
+        scale: scale to apply to the mesh (the first grasp's scale for that object).
+        recipe: for procedural objects, {"family", "seed"} (None otherwise).
+    """
+
+    name: str
+    mesh_path: str | None
+    scale: float
+    recipe: dict | None = None
+
+
+class GraspDataset(Dataset):
+    """(object point cloud, grasp) items of one split.
+
+    Args:
+        records: all grasps of the file.
+        indices: (M,) indices of this split's grasps in `records`.
+        clouds: object name -> (N, 6) float32 xyz + normal at unit scale of the file's convention.
+        point_scale: "multiply", "divide" or "ignore": how the per-grasp scale applies to clouds.
+        num_points: P points sampled per item.
+        train: random point subsets (else fixed per item, from `seed` and the item index).
+        rotation: "state" or "object" (see module docstring).
+        lower, upper: (D,) normalisation bounds of the yielded state.
+        seed: seed of the fixed subsets.
+        object_index: object name -> index.
+    """
+
+    def __init__(self, records: GraspRecords, indices: np.ndarray, clouds: dict[str, np.ndarray], point_scale: str,
+                 num_points: int, train: bool, rotation: str, lower: torch.Tensor, upper: torch.Tensor, seed: int,
+                 object_index: dict[str, int]) -> None:
+        self.records = records
+        self.indices = np.asarray(indices, dtype=np.int64)
+        self.clouds = {k: torch.from_numpy(v) for k, v in clouds.items()}
+        self.point_scale = point_scale
+        self.num_points = num_points
+        self.train = train
+        self.rotation = rotation
+        self.lower, self.upper = lower, upper
+        self.seed = seed
+        self.object_index = object_index
+
+    def __len__(self) -> int:
+        return int(self.indices.shape[0])
+
+    def _scaled_cloud(self, name: str, scale: float) -> torch.Tensor:
+        cloud = self.clouds[name]
+        if self.point_scale == "multiply":
+            return torch.cat([cloud[:, :3] * scale, cloud[:, 3:]], dim=1)
+        if self.point_scale == "divide":
+            return torch.cat([cloud[:, :3] / scale, cloud[:, 3:]], dim=1)
+        return cloud
+
+    def __getitem__(self, i: int) -> dict:
+        gi = int(self.indices[i])
+        name = self.records.object_names[gi]
+        scale = float(self.records.scales[gi])
+        raw = self.records.states[gi]
+        cloud = self._scaled_cloud(name, scale)
+        # Training sees a fresh subset each time (DGA); evaluation a fixed one per item so
+        # validation numbers do not move between epochs.
+        gen = None if self.train else torch.Generator().manual_seed(self.seed * 1_000_003 + gi)
+        n = cloud.shape[0]
+        if n >= self.num_points:
+            pick = torch.randperm(n, generator=gen)[: self.num_points]
+        else:
+            pick = torch.randint(n, (self.num_points,), generator=gen)
+        sub = cloud[pick]
+        points = sub[:, :3]
+        normals = sub[:, 3:6] if sub.shape[1] >= 6 else torch.zeros_like(points)
+        if self.rotation == "object":
+            # DGA's 27-D mode: rotate the object by R^T so the hand is unrotated.
+            rot = rot6d_to_matrix(raw[3:9])
+            points, normals = points @ rot, normals @ rot  # rows: (R^T p)^T = p^T R
+            state = torch.cat([rot.T @ raw[:3], raw[9:]])
+        else:
+            rot = torch.eye(3)
+            state = raw
+        return {
+            "state": normalize(state, self.lower, self.upper),
+            "raw_state": raw,
+            "points": points.contiguous(),
+            "normals": normals.contiguous(),
+            "rotation": rot,
+            "object_name": name,
+            "object_index": self.object_index[name],
+            "scale": torch.tensor(scale),
+        }
+
+
+class GraspDataModule(L.LightningDataModule):
+    """Base of every grasp dataset: reads DGA-layout files under `root`.
+
+    Subclasses set the class variables and may override `grasp_file`, `split_objects`,
+    `mesh_path` and `read_records`.
+
+    Args:
+        root: dataset folder (the user's; nothing is written into it).
+        num_points: object points per item (DGA: 2048).
+        rotation: "state" (33-D, the paper) or "object" (27-D, DGA: object rotated by R^T).
+        bounds: normalisation bounds: "hand" (ShadowHand joint limits, +-0.3 m),
+            "dga" (DGA's fixed bounds), or "data" (the training states' range + 5 %).
+        batch_size: training batch size (DGA: 128).
+        eval_batch_size: validation/test batch size (default: batch_size).
+        num_workers: DataLoader workers.
+        seed: seed of the fixed evaluation point subsets.
+        val_split: which split validation uses ("val" where the dataset has one, else "test").
+        downsample: read the `_downsample` grasp file where the dataset has both.
+        max_grasps_per_object: keep at most this many grasps per object (None: all).
+    """
+
+    name: ClassVar[str] = "base"
+    #: Where the files come from, for error messages.
+    source_hint: ClassVar[str] = ""
+    #: How the per-grasp `scale` applies to the stored point clouds.
+    point_scale: ClassVar[str] = "multiply"
+    grasp_layout: ClassVar[str] = "dict"
+    pcd_file: ClassVar[str] = "object_pcds_nors.pkl"
+    split_file: ClassVar[str | None] = "grasp.json"
+    default_bounds: ClassVar[str] = "dga"
+
+    def __init__(self, root: str | Path, num_points: int = 2048, rotation: str = "state", bounds: str | None = None,
+                 batch_size: int = 128, eval_batch_size: int | None = None, num_workers: int = 0, seed: int = 0,
+                 val_split: str = "test", downsample: bool = True, max_grasps_per_object: int | None = None) -> None:
+        super().__init__()
+        if rotation not in ROTATION_MODES:
+            raise ValueError(f"data.rotation must be one of {ROTATION_MODES}, got {rotation!r}")
+        bounds = bounds or self.default_bounds
+        if bounds not in BOUNDS:
+            raise ValueError(f"data.bounds must be one of {BOUNDS}, got {bounds!r}")
+        if val_split not in SPLITS:
+            raise ValueError(f"data.val_split must be one of {SPLITS}, got {val_split!r}")
+        if int(num_points) < 1 or int(batch_size) < 1:
+            raise ValueError(f"num_points and batch_size must be >= 1, got {num_points}, {batch_size}")
+        self.root = Path(root).expanduser() if root is not None else None
+        self.num_points = int(num_points)
+        self.rotation = rotation
+        self.bounds = bounds
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size or batch_size)
+        self.num_workers = int(num_workers)
+        self.seed = int(seed)
+        self.val_split = val_split
+        self.downsample = bool(downsample)
+        self.max_grasps_per_object = max_grasps_per_object
+        self.records: GraspRecords | None = None
+        self.splits: dict[str, list[str]] = {}
+        self.datasets: dict[str, GraspDataset] = {}
+
+    # ---------------------------------------------------------------- dataset-specific hooks
+    def grasp_relpath(self) -> str:
+        """The grasp `.pt`, relative to root."""
+        raise NotImplementedError
+
+    def grasp_file(self) -> Path:
+        return self.root / self.grasp_relpath()
+
+    def expected_relpaths(self) -> list[str]:
+        """Files that must exist under root, relative to it (for checks and messages)."""
+        files = [self.grasp_relpath(), self.pcd_file]
+        if self.split_file:
+            files.append(self.split_file)
+        return files
+
+    def split_objects(self) -> dict[str, list[str]]:
+        """{"train": [...], "test": [...], ("val": [...])} object names."""
+        return read_split_json(self.root / self.split_file)
+
+    def mesh_path(self, name: str) -> Path:
+        """The mesh file of object `name` under root."""
+        raise NotImplementedError
+
+    def object_recipe(self, name: str) -> dict | None:
+        """A procedural recipe for objects without mesh files (synthetic dataset)."""
+        return None
+
+    def read_records(self) -> GraspRecords:
+        return read_dga_grasps(self.grasp_file(), layout=self.grasp_layout)
+
+    # ---------------------------------------------------------------- set-up
+    @property
+    def state_dim(self) -> int:
+        return 33 if self.rotation == "state" else 27
+
+    def check_files(self) -> None:
+        """Raise `DatasetError` naming what is missing and where the dataset comes from."""
+        hint = f" {self.source_hint}" if self.source_hint else ""
+        expected = ", ".join(self.expected_relpaths())
+        if self.root is None or not self.root.is_dir():
+            raise DatasetError(f"{self.name}: data root {self.root} does not exist; expected a folder with "
+                               f"{expected}. Set data.root=/path/to/{self.name}.{hint}")
+        missing = [r for r in self.expected_relpaths() if not (self.root / r).exists()]
+        if missing:
+            raise DatasetError(f"{self.name}: missing under {self.root}: {', '.join(missing)} "
+                               f"(expected {expected}).{hint}")
+
+    def _bounds(self, train_states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.bounds == "hand":
+            from effgrasp.hand import ShadowHand
+
+            hand = ShadowHand(n_surface_points=256)
+            lower, upper = hand.lower.cpu(), hand.upper.cpu()
+        elif self.bounds == "dga":
+            ones = torch.ones(6)
+            lower = torch.cat([torch.tensor(DGA_TRANSLATION_LOWER), -ones, torch.tensor(DGA_JOINT_LOWER)])
+            upper = torch.cat([torch.tensor(DGA_TRANSLATION_UPPER), ones, torch.tensor(DGA_JOINT_UPPER)])
+        else:
+            lo, hi = train_states.min(dim=0).values, train_states.max(dim=0).values
+            pad = 0.05 * (hi - lo).clamp_min(1e-3)
+            lower, upper = lo - pad, hi + pad
+            lower[3:9], upper[3:9] = -1.0, 1.0
+        if self.rotation == "object":
+            keep = torch.cat([torch.arange(3), torch.arange(9, lower.shape[0])])
+            lower, upper = lower[keep], upper[keep]
+        return lower.float(), upper.float()
+
+    def _object_frame_states(self, states: torch.Tensor) -> torch.Tensor:
+        """(N, 33) canonical states -> (N, 27) `[R^T t, q]` (for 'data' bounds in object mode)."""
+        rot = rot6d_to_matrix(states[:, 3:9])
+        return torch.cat([torch.einsum("nji,nj->ni", rot, states[:, :3]), states[:, 9:]], dim=1)
+
+    def setup(self, stage: str | None = None) -> None:
+        """Read the files once and build the split datasets."""
+        if self.datasets:
+            return
+        self.check_files()
+        records = self.read_records()
+        clouds = read_object_pcds(self.root / self.pcd_file)
+        splits = self.split_objects()
+        missing_clouds = sorted(set(records.object_names) - set(clouds))
+        if missing_clouds:
+            raise ValueError(f"{self.root / self.pcd_file}: no point cloud for objects {missing_clouds[:5]}"
+                             f"{' ...' if len(missing_clouds) > 5 else ''} used by {records.source}")
+        names = np.asarray(records.object_names)
+        keep = np.ones(len(names), dtype=bool)
+        if self.max_grasps_per_object is not None:
+            seen: dict[str, int] = {}
+            for i, n in enumerate(names):
+                seen[n] = seen.get(n, 0) + 1
+                keep[i] = seen[n] <= self.max_grasps_per_object
+        self.records = records
+        self.splits = {k: v for k, v in splits.items() if k in SPLITS}
+        if "val" not in self.splits:
+            self.splits["val"] = self.splits[self.val_split] if self.val_split != "val" else self.splits["test"]
+        object_names = sorted(set(records.object_names))
+        self.object_index = {n: i for i, n in enumerate(object_names)}
+        index_of = {k: np.nonzero(np.isin(names, v) & keep)[0] for k, v in self.splits.items()}
+        if len(index_of["train"]) == 0:
+            raise ValueError(f"{records.source}: no grasp belongs to the train split "
+                             f"({len(self.splits['train'])} objects listed)")
+        train_states = records.states[index_of["train"]]
+        if self.rotation == "object":
+            train_states_b = self._object_frame_states(train_states)
+            train_states = torch.cat([train_states_b[:, :3], torch.zeros(len(train_states_b), 6),
+                                      train_states_b[:, 3:]], dim=1)
+        self.lower, self.upper = self._bounds(train_states)
+        for split, idx in index_of.items():
+            self.datasets[split] = GraspDataset(records, idx, clouds, self.point_scale, self.num_points,
+                                                train=(split == "train"), rotation=self.rotation, lower=self.lower,
+                                                upper=self.upper, seed=self.seed, object_index=self.object_index)
+
+    # ---------------------------------------------------------------- loaders and helpers
+    def _loader(self, split: str, shuffle: bool, batch_size: int) -> DataLoader:
+        if not self.datasets:
+            self.setup()
+        return DataLoader(self.datasets[split], batch_size=batch_size, shuffle=shuffle, num_workers=self.num_workers,
+                          collate_fn=collate_grasps, persistent_workers=self.num_workers > 0, drop_last=False)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", True, self.batch_size)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", False, self.eval_batch_size)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", False, self.eval_batch_size)
+
+    def normalize(self, state: torch.Tensor) -> torch.Tensor:
+        """(..., D) network-space state from a de-normalised one in this module's layout."""
+        return normalize(state, self.lower.to(state.device), self.upper.to(state.device))
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        """(..., D) de-normalised state from the network's space."""
+        return denormalize(x, self.lower.to(x.device), self.upper.to(x.device))
+
+    def objects(self, split: str = "test") -> list[ObjectEntry]:
+        """The objects of a split (name, mesh path, scale), in name order."""
+        if not self.datasets:
+            self.setup()
+        out = []
+        ds = self.datasets[split]
+        first: dict[str, int] = {}
+        for gi in ds.indices:
+            first.setdefault(self.records.object_names[int(gi)], int(gi))
+        for name in sorted(first):
+            mesh = self.mesh_path(name)
+            out.append(ObjectEntry(name=name, mesh_path=str(mesh) if mesh is not None else None,
+                                   scale=float(self.records.scales[first[name]]), recipe=self.object_recipe(name)))
+        return out
+
+    def object_points(self, name: str, scale: float, n: int | None = None, seed: int = 0) -> tuple[torch.Tensor,
+                                                                                                 torch.Tensor]:
+        """A fixed (n, 3) point / normal subset of one object at `scale` (for sampling)."""
+        if not self.datasets:
+            self.setup()
+        ds = self.datasets["train"]
+        cloud = ds._scaled_cloud(name, scale)
+        n = n or self.num_points
+        gen = torch.Generator().manual_seed(seed)
+        pick = torch.randperm(cloud.shape[0], generator=gen)[:n] if cloud.shape[0] >= n else \
+            torch.randint(cloud.shape[0], (n,), generator=gen)
+        sub = cloud[pick]
+        return sub[:, :3].contiguous(), (sub[:, 3:6] if sub.shape[1] >= 6 else torch.zeros_like(sub[:, :3])).contiguous()
+
+    def describe(self) -> dict:
+        """Counts per split, for logs and `effgrasp-data inspect`."""
+        if not self.datasets:
+            self.setup()
+        return {"name": self.name, "root": str(self.root), "rotation": self.rotation, "bounds": self.bounds,
+                "state_dim": self.state_dim,
+                "splits": {k: {"objects": len(self.splits[k]), "grasps": len(v)} for k, v in self.datasets.items()}}
+
+
+def collate_grasps(items: list[dict]) -> dict:
+    """Stack tensors, keep names as a list."""
+    out = {}
+    for key in items[0]:
+        values = [it[key] for it in items]
+        if isinstance(values[0], torch.Tensor):
+            out[key] = torch.stack(values)
+        elif isinstance(values[0], int):
+            out[key] = torch.tensor(values)
+        else:
+            out[key] = values
+    return out

@@ -1,0 +1,187 @@
+"""DataModules: a fixture in each of the five DGA formats is written, loaded and checked."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from data_modules.base import DatasetError
+from data_modules.dexgrab import DexGRABDataModule
+from data_modules.dexgraspnet import DexGraspNetDataModule
+from data_modules.multidex import MultiDexDataModule
+from data_modules.realdex import RealDexDataModule
+from data_modules.unidexgrasp import UniDexGraspDataModule
+from effgrasp.hand import matrix_to_rot6d, random_rotation_matrix, rot6d_to_matrix
+from effgrasp.io.dga import write_dga_grasps, write_object_pcds, write_split_json
+
+MODULES = {
+    "dexgraspnet": DexGraspNetDataModule,
+    "unidexgrasp": UniDexGraspDataModule,
+    "realdex": RealDexDataModule,
+    "dexgrab": DexGRABDataModule,
+    "multidex": MultiDexDataModule,
+}
+
+
+def _objects(cls) -> tuple[list[str], list[str]]:
+    if cls in (DexGRABDataModule, MultiDexDataModule):
+        return list(cls.TRAIN[:3]), list(cls.TEST[:2])
+    return ["obj_a", "obj_b", "obj_c"], ["obj_d", "obj_e"]
+
+
+def _true_cloud(i: int, n: int = 600) -> np.ndarray:
+    """An ellipsoid-ish cloud per object (metres) with outward normals."""
+    g = np.random.default_rng(i)
+    d = g.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    radii = np.array([0.03 + 0.01 * i, 0.04, 0.05])
+    pts = d * radii
+    nrm = d / radii
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return np.concatenate([pts, nrm], axis=1).astype(np.float32)
+
+
+def _nearest(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Exact nearest distances (cdist's matmul form loses ~1e-5 m in float32)."""
+    return (a[:, None, :].double() - b[None, :, :].double()).norm(dim=-1).min(dim=1).values
+
+
+def write_fixture(cls, root, per_object: int = 4, seed: int = 0) -> dict:
+    """Write a small dataset in `cls`'s exact on-disk format; return the ground truth."""
+    train, test = _objects(cls)
+    names = [n for n in train + test for _ in range(per_object)]
+    n = len(names)
+    g = torch.Generator().manual_seed(seed)
+    rot = random_rotation_matrix(n, generator=g)
+    t = 0.1 * torch.randn(n, 3, generator=g)
+    q = torch.rand(n, 24, generator=g)
+    states = torch.cat([t, matrix_to_rot6d(rot), q], dim=1)
+    scales = {name: 0.5 + 0.25 * i for i, name in enumerate(train + test)}
+    if cls.point_scale == "ignore":
+        scales = {k: 1.0 for k in scales}
+    true_clouds = {name: _true_cloud(i) for i, name in enumerate(train + test)}
+    stored = {}
+    for name, cloud in true_clouds.items():
+        c = cloud.copy()
+        if cls.point_scale == "multiply":
+            c[:, :3] /= scales[name]
+        elif cls.point_scale == "divide":
+            c[:, :3] *= scales[name]
+        stored[name] = c
+    root.mkdir(parents=True, exist_ok=True)
+    module = cls(root=root)
+    grasp_path = root / module.grasp_relpath()
+    if cls.grasp_layout == "multidex":
+        grasp_path.parent.mkdir(parents=True, exist_ok=True)
+        metadata = []
+        for i in range(n):
+            obj_rot = rot[i].T  # canonical R = R_o^T
+            qpos = torch.cat([obj_rot @ t[i], matrix_to_rot6d(torch.eye(3)), q[i]])
+            metadata.append((qpos, obj_rot, names[i], "extra"))
+        torch.save({"info": {"num_per_object": {}}, "metadata": metadata}, grasp_path)
+    else:
+        write_dga_grasps(grasp_path, states, names, [scales[nm] for nm in names])
+    write_object_pcds(root / "object_pcds_nors.pkl", stored)
+    if cls.split_file:
+        write_split_json(root / cls.split_file, {"train": train, "test": test})
+    return {"states": states, "names": names, "clouds": true_clouds, "scales": scales, "train": train, "test": test}
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_each_format_loads_with_shapes_splits_and_scale(tmp_path, name: str) -> None:
+    cls = MODULES[name]
+    truth = write_fixture(cls, tmp_path / name)
+    dm = cls(root=tmp_path / name, num_points=256, batch_size=5)
+    dm.setup()
+    assert len(dm.datasets["train"]) == 4 * len(truth["train"])
+    assert len(dm.datasets["test"]) == 4 * len(truth["test"])
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["state"].shape == (5, 33) and batch["raw_state"].shape == (5, 33)
+    assert batch["points"].shape == (5, 256, 3) and batch["normals"].shape == (5, 256, 3)
+    assert len(batch["object_name"]) == 5 and set(batch["object_name"]) <= set(truth["train"])
+    # States round-trip: file -> canonical state -> normalised -> de-normalised.
+    for split in ("train", "test"):
+        ds = dm.datasets[split]
+        for i in range(len(ds)):
+            item = ds[i]
+            gi = int(ds.indices[i])
+            assert torch.allclose(item["raw_state"], truth["states"][gi], atol=1e-5), (name, gi)
+            assert torch.allclose(dm.denormalize(item["state"]), truth["states"][gi], atol=1e-5)
+            # Scale handling: the points are the true (scaled) object's points.
+            cloud = torch.from_numpy(truth["clouds"][item["object_name"]][:, :3])
+            d = _nearest(item["points"], cloud)
+            assert d.max() < 1e-5, f"{name}: points off the true object by {d.max():.2e} m"
+
+
+@pytest.mark.parametrize("name", ["dexgraspnet", "multidex"])
+def test_object_rotation_mode(tmp_path, name: str) -> None:
+    cls = MODULES[name]
+    truth = write_fixture(cls, tmp_path / name)
+    dm = cls(root=tmp_path / name, num_points=128, rotation="object")
+    dm.setup()
+    item = dm.datasets["test"][0]
+    gi = int(dm.datasets["test"].indices[0])
+    state = truth["states"][gi]
+    rot = rot6d_to_matrix(state[3:9])
+    assert item["state"].shape == (27,)
+    x = dm.denormalize(item["state"])
+    assert torch.allclose(x[:3], rot.T @ state[:3], atol=1e-5)
+    assert torch.allclose(x[3:], state[9:], atol=1e-5)
+    cloud = torch.from_numpy(truth["clouds"][item["object_name"]][:, :3]) @ rot  # R^T p
+    assert _nearest(item["points"], cloud).max() < 1e-5
+
+
+def test_fixed_points_outside_training(tmp_path) -> None:
+    write_fixture(DexGraspNetDataModule, tmp_path)
+    dm = DexGraspNetDataModule(root=tmp_path, num_points=64)
+    dm.setup()
+    a, b = dm.datasets["test"][0]["points"], dm.datasets["test"][0]["points"]
+    assert torch.equal(a, b)
+    t1, t2 = dm.datasets["train"][0]["points"], dm.datasets["train"][0]["points"]
+    assert not torch.equal(t1, t2)
+
+
+def test_missing_root_names_path_and_files(tmp_path) -> None:
+    dm = DexGraspNetDataModule(root=tmp_path / "nowhere")
+    with pytest.raises(DatasetError, match=r"nowhere.*dexgraspnet_shadowhand_downsample\.pt.*grasp\.json"):
+        dm.setup()
+
+
+def test_missing_file_is_named(tmp_path) -> None:
+    write_fixture(RealDexDataModule, tmp_path)
+    (tmp_path / "grasp.json").unlink()
+    with pytest.raises(DatasetError, match="missing under .*grasp.json"):
+        RealDexDataModule(root=tmp_path).setup()
+
+
+def test_corrupted_grasp_names_index_and_field(tmp_path) -> None:
+    write_fixture(DexGraspNetDataModule, tmp_path)
+    path = tmp_path / "dexgraspnet_shadowhand_downsample.pt"
+    data = torch.load(path, weights_only=False)
+    data["metadata"][3]["joint_positions"] = torch.full((24,), float("nan"))
+    torch.save(data, path)
+    with pytest.raises(ValueError, match=r"grasp 3: field 'joint_positions' contains NaN"):
+        DexGraspNetDataModule(root=tmp_path).setup()
+    data["metadata"][3]["joint_positions"] = torch.zeros(24)
+    data["metadata"][5]["rotations"] = torch.zeros(3, 4)
+    torch.save(data, path)
+    with pytest.raises(ValueError, match=r"grasp 5: field 'rotations' has shape \(3, 4\)"):
+        DexGraspNetDataModule(root=tmp_path).setup()
+
+
+def test_bad_point_cloud_file(tmp_path) -> None:
+    write_fixture(UniDexGraspDataModule, tmp_path)
+    with open(tmp_path / "object_pcds_nors.pkl", "wb") as handle:
+        pickle.dump({"obj_a": np.zeros((10, 4))}, handle)
+    with pytest.raises(ValueError, match=r"obj_a.*\(N, 6\)"):
+        UniDexGraspDataModule(root=tmp_path).setup()
+
+
+def test_bad_options_raise() -> None:
+    with pytest.raises(ValueError, match="rotation"):
+        DexGraspNetDataModule(root=".", rotation="quaternion")
+    with pytest.raises(ValueError, match="bounds"):
+        DexGraspNetDataModule(root=".", bounds="minmax")
