@@ -119,3 +119,32 @@ def test_spf_decreases_as_the_hand_approaches(hand: ShadowHand, cube: ObjectMode
 def test_bad_settings_raise(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         PhysicsEnergy(**kwargs)
+
+
+def test_sampler_space_energy_matches_direct_call(hand: ShadowHand, cube: ObjectModel) -> None:
+    from effgrasp.energy import SamplerSpaceEnergy
+
+    h = _random_grasps(hand, (2, 3), seed=4)
+    fn = SamplerSpaceEnergy(hand, cube, PhysicsEnergy(), hand.lower, hand.upper)
+    out = fn(hand.normalize(h))
+    assert out.shape == (2, 3) and fn.calls == 1
+    assert torch.allclose(out, PhysicsEnergy()(hand, cube, h).total, atol=1e-5)
+
+
+def test_object_rotation_mode_states_map_back_to_canonical() -> None:
+    from effgrasp.energy import to_canonical_states
+    from effgrasp.hand import matrix_to_rot6d, rot6d_to_matrix
+
+    g = torch.Generator().manual_seed(0)
+    rot = random_rotation_matrix(4, generator=g)  # canonical hand rotations R
+    t = torch.randn(4, 3, generator=g)
+    q = torch.rand(4, 24, generator=g)
+    obj_rot = rot.transpose(1, 2)  # rotating the object by Q = R^T leaves the hand unrotated
+    t_prime = (obj_rot @ t.unsqueeze(-1)).squeeze(-1)
+    x = torch.cat([t_prime, q], dim=-1).unsqueeze(1).expand(4, 5, 27)  # (B, K, 27)
+    canon = to_canonical_states(x, "object", obj_rot)
+    assert canon.shape == (4, 5, 33)
+    assert torch.allclose(canon[:, 0, :3], t, atol=1e-5)
+    assert torch.allclose(rot6d_to_matrix(canon[:, 0, 3:9]), rot, atol=1e-5)
+    assert torch.allclose(canon[:, 0, 3:9], matrix_to_rot6d(rot), atol=1e-5)
+    assert torch.equal(canon[..., 9:], x[..., 3:])
