@@ -40,7 +40,7 @@ def run(
     """
     build_times = []
     for _ in range(builds):
-        obj = make_object("mug", 0, sdf_resolution=resolution)
+        obj = make_object("mug", 0, sdf_resolution=resolution, disk_cache=False)
         start = time.perf_counter()
         grid = obj.sdf_grid
         build_times.append(time.perf_counter() - start)
@@ -64,7 +64,8 @@ def run(
 
     # Accuracy where it matters: near the surface, against the exact distances.
     idx = torch.randint(0, obj.points.shape[0], (n_accuracy,), generator=gen)
-    near = obj.points.cpu()[idx].double() + 0.01 * (2 * torch.rand(n_accuracy, 3, generator=gen, dtype=torch.float64) - 1)
+    jitter = 0.01 * (2 * torch.rand(n_accuracy, 3, generator=gen, dtype=torch.float64) - 1)
+    near = obj.points.cpu()[idx].double() + jitter
     exact = exact_signed_distance(obj.mesh, near.numpy())
     with torch.no_grad():
         approx = obj.sdf(near.to(device=device, dtype=torch.float32)).double().cpu().numpy()

@@ -1,0 +1,265 @@
+"""ObjectModel: one rigid object as the energies and the networks see it."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from effgrasp.objects.loading import load_mesh, make_watertight
+from effgrasp.objects.sdf import SDFGrid, check_points, default_cache_dir
+from effgrasp.objects.surface import nearest_points, sample_surface
+
+__all__ = ["DEFAULT_N_POINTS", "ObjectModel"]
+
+DEFAULT_N_POINTS = 4096
+
+
+class ObjectModel:
+    """A watertight object mesh in metres, its surface point cloud and its SDF.
+
+    The object's frame is the mesh's own (procedural shapes are centred on their centre
+    of mass); nothing is moved on loading.
+
+    Attributes:
+        name: object name (a file's stem for :meth:`from_file`).
+        mesh: the scaled, watertight, outward-wound ``trimesh.Trimesh``, metres.
+        scale: factor applied to the source mesh's vertices.
+        mesh_path: the source file, or None for meshes built in memory.
+        points: (N, 3) surface points sampled uniformly by area, the same for the same
+            (mesh, n_points, seed).
+        normals: (N, 3) unit outward normals at ``points``.
+        device, dtype: where ``points`` and ``normals`` live.
+        sdf_resolution, sdf_margin: settings of the SDF grid (built on first use).
+    """
+
+    def __init__(
+        self,
+        mesh: trimesh.Trimesh,
+        name: str,
+        *,
+        scale: float = 1.0,
+        mesh_path: str | os.PathLike[str] | None = None,
+        n_points: int = DEFAULT_N_POINTS,
+        seed: int = 0,
+        sdf_resolution: int | Sequence[int] = 64,
+        sdf_margin: float = 0.03,
+        cache_dir: str | os.PathLike[str] | None = None,
+        disk_cache: bool = True,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ):
+        """Scale and check ``mesh`` and sample its surface; prefer the classmethods.
+
+        Args:
+            mesh: source mesh, units of the source; not modified.
+            name: object name.
+            scale: multiplies the vertices (to metres).
+            mesh_path: file the mesh came from, if any.
+            n_points: surface points N.
+            seed: seed of the point sampling.
+            sdf_resolution: SDF grid nodes per axis, int or (nx, ny, nz). Keep the node
+                spacing (extent + 2 * margin) / (resolution - 1) under the thinnest wall:
+                64 gives ~2.5 mm for a 10 cm object, enough for a mug's 5 mm wall.
+            sdf_margin: padding of the SDF grid's box around the mesh, metres.
+            cache_dir: directory of SDF grids cached on disk (files under ``sdf/``,
+                keyed by mesh hash and grid settings); None means
+                :func:`effgrasp.objects.default_cache_dir` (``$EFFGRASP_CACHE`` or
+                ``~/.cache/effgrasp``), looked up when the grid is first built.
+            disk_cache: False keeps grids in memory only.
+            device, dtype: of ``points`` and ``normals``.
+
+        Raises:
+            ValueError: non-positive scale, or a mesh that cannot be made watertight.
+        """
+        if not scale > 0:
+            raise ValueError(f"{name}: scale must be > 0, got {scale}")
+        scaled = mesh.copy()
+        if scale != 1.0:
+            scaled.apply_scale(scale)
+        self.mesh: trimesh.Trimesh = make_watertight(scaled, name=str(mesh_path or name))
+        self.name = name
+        self.scale = float(scale)
+        self.mesh_path = None if mesh_path is None else str(mesh_path)
+        self.n_points = int(n_points)
+        self.seed = int(seed)
+        self.sdf_resolution = sdf_resolution
+        self.sdf_margin = float(sdf_margin)
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.disk_cache = bool(disk_cache)
+        self._sdf_grid: SDFGrid | None = None
+        points, normals = sample_surface(self.mesh, self.n_points, self.seed)
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.points = torch.as_tensor(points, dtype=dtype, device=self.device)
+        self.normals = torch.as_tensor(normals, dtype=dtype, device=self.device)
+
+    @classmethod
+    def from_file(
+        cls,
+        path: str | os.PathLike[str],
+        scale: float = 1.0,
+        *,
+        name: str | None = None,
+        n_points: int = DEFAULT_N_POINTS,
+        seed: int = 0,
+        sdf_resolution: int | Sequence[int] = 64,
+        sdf_margin: float = 0.03,
+        cache_dir: str | os.PathLike[str] | None = None,
+        disk_cache: bool = True,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> ObjectModel:
+        """Load a .obj/.stl/.ply/.glb file (a scene's geometries are concatenated).
+
+        Args:
+            path: mesh file.
+            scale: multiplies the file's vertices (to metres).
+            name: object name; default the file's stem.
+            n_points, seed, sdf_resolution, sdf_margin, cache_dir, disk_cache, device, dtype: as for
+                :class:`ObjectModel`.
+
+        Raises:
+            FileNotFoundError: no file at ``path``.
+            ValueError: unreadable, empty, or not watertight after repair.
+        """
+        return cls(
+            load_mesh(path),
+            name or Path(path).stem,
+            scale=scale,
+            mesh_path=path,
+            n_points=n_points,
+            seed=seed,
+            sdf_resolution=sdf_resolution,
+            sdf_margin=sdf_margin,
+            cache_dir=cache_dir,
+            disk_cache=disk_cache,
+            device=device,
+            dtype=dtype,
+        )
+
+    @classmethod
+    def from_trimesh(
+        cls,
+        mesh: trimesh.Trimesh,
+        name: str,
+        scale: float = 1.0,
+        *,
+        n_points: int = DEFAULT_N_POINTS,
+        seed: int = 0,
+        sdf_resolution: int | Sequence[int] = 64,
+        sdf_margin: float = 0.03,
+        cache_dir: str | os.PathLike[str] | None = None,
+        disk_cache: bool = True,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> ObjectModel:
+        """Wrap an in-memory mesh (not modified); arguments as for :class:`ObjectModel`.
+
+        Raises:
+            ValueError: not a non-empty Trimesh, or not watertight after repair.
+        """
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise ValueError(f"{name}: expected a non-empty trimesh.Trimesh, got {type(mesh).__name__}")
+        return cls(
+            mesh,
+            name,
+            scale=scale,
+            n_points=n_points,
+            seed=seed,
+            sdf_resolution=sdf_resolution,
+            sdf_margin=sdf_margin,
+            cache_dir=cache_dir,
+            disk_cache=disk_cache,
+            device=device,
+            dtype=dtype,
+        )
+
+    # -- geometry ------------------------------------------------------------------
+    @property
+    def volume(self) -> float:
+        """Enclosed volume, cubic metres."""
+        return float(self.mesh.volume)
+
+    @property
+    def center(self) -> np.ndarray:
+        """(3,) centre of mass (uniform density), metres."""
+        return np.asarray(self.mesh.center_mass, dtype=np.float64)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) lowest and highest corners of the axis-aligned bounding box, metres."""
+        return np.asarray(self.mesh.bounds, dtype=np.float64)
+
+    # -- distances -----------------------------------------------------------------
+    @property
+    def sdf_grid(self) -> SDFGrid:
+        """The SDF grid, built (or read from the disk cache) on first access."""
+        if self._sdf_grid is None:
+            directory = (self.cache_dir or default_cache_dir()) if self.disk_cache else None
+            self._sdf_grid = SDFGrid.from_mesh(
+                self.mesh, resolution=self.sdf_resolution, margin=self.sdf_margin, cache_dir=directory
+            )
+        return self._sdf_grid
+
+    def sdf(self, points: torch.Tensor) -> torch.Tensor:
+        """Signed distance to the surface, negative inside (see :mod:`effgrasp.objects.sdf`).
+
+        Args:
+            points: (..., 3) floating tensor, metres, object frame, any device.
+
+        Returns:
+            (...) tensor on the device and of the dtype of ``points``, differentiable
+            w.r.t. ``points``.
+
+        Raises:
+            ValueError: the last dimension is not 3.
+        """
+        check_points(points)
+        return self.sdf_grid(points)
+
+    def nearest_surface_distance(
+        self, points: torch.Tensor, return_index: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Unsigned distance from each query to the nearest point of ``self.points``.
+
+        This is the point-cloud distance the energies use (it over-estimates the distance
+        to the true surface by at most the cloud's spacing); use ``sdf(points).abs()``
+        for the distance to the mesh itself.
+
+        Args:
+            points: (..., 3) floating tensor, e.g. (B, N, 3) hand points, any device.
+            return_index: also return the index of the nearest object point.
+
+        Returns:
+            distance: (...) tensor, dtype and device of ``points``, differentiable.
+            index: (...) int64 indices into ``self.points``, if ``return_index``.
+
+        Raises:
+            ValueError: the last dimension is not 3.
+        """
+        check_points(points)
+        distance, index = nearest_points(points, self.points)
+        return (distance, index) if return_index else distance
+
+    # -- devices -------------------------------------------------------------------
+    def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> ObjectModel:
+        """Move ``points``/``normals`` (and a built SDF grid) in place; returns self."""
+        self.device = torch.device(device) if device is not None else self.device
+        self.dtype = dtype or self.dtype
+        self.points = self.points.to(self.device, self.dtype)
+        self.normals = self.normals.to(self.device, self.dtype)
+        if self._sdf_grid is not None:
+            self._sdf_grid.to(self.device, self.dtype)
+        return self
+
+    def __repr__(self) -> str:
+        ext = np.round(self.mesh.extents * 100, 1).tolist()
+        return (
+            f"ObjectModel(name={self.name!r}, faces={len(self.mesh.faces)}, extents_cm={ext}, "
+            f"n_points={self.n_points}, device={self.device})"
+        )
