@@ -7,7 +7,7 @@ STAMP := $(VENV)/.effgrasp-installed
 PYTEST_ARGS ?=
 
 .DEFAULT_GOAL := help
-.PHONY: help setup quickstart test test-full bench clean
+.PHONY: help setup quickstart test test-full test-gpu bench clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -25,10 +25,13 @@ quickstart: setup  ## train, sample (vanilla and guided) and evaluate on the emb
 	@echo "make quickstart: coming with the framework issue (train + sample + evaluate on the embedded dataset)."
 
 test: setup  ## fast test suite (no `slow` tests), under 10 minutes on 2 cores
-	$(PY) -m pytest -m "not slow" -q $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow and not gpu" -q $(PYTEST_ARGS)
 
-test-full: setup  ## every test, slow simulation tests included
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+test-full: setup  ## every CPU test, slow simulation tests included
+	$(PY) -m pytest -m "not gpu" -q $(PYTEST_ARGS)
+
+test-gpu: setup  ## the CUDA tests (needs a GPU)
+	$(PY) -m pytest -m gpu -q $(PYTEST_ARGS)
 
 bench: setup  ## benchmarks as JSON (effgrasp-bench)
 	$(VENV)/bin/effgrasp-bench

@@ -176,7 +176,7 @@ def test_bad_grid_settings_raise() -> None:
         SDFGrid.from_mesh(mesh, resolution=(8, 8))
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.gpu
 def test_cuda_query_matches_cpu(box: ObjectModel) -> None:
     p = points_in_box(box.sdf_grid.lower - 0.05, box.sdf_grid.upper + 0.05, 10_000)
     on_gpu = box.sdf(p.cuda())
