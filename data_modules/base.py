@@ -21,7 +21,7 @@ from typing import ClassVar
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from effgrasp.hand.normalization import (
     DGA_JOINT_LOWER,
@@ -34,7 +34,7 @@ from effgrasp.hand.normalization import (
 from effgrasp.hand.rotation import rot6d_to_matrix
 from effgrasp.io.dga import GraspRecords, read_dga_grasps, read_object_pcds, read_split_json
 
-__all__ = ["GraspDataModule", "GraspDataset", "DatasetError", "ObjectEntry", "ROTATION_MODES", "BOUNDS"]
+__all__ = ["GraspDataModule", "GraspDataset", "EpochSampler", "DatasetError", "ObjectEntry", "ROTATION_MODES", "BOUNDS"]
 
 ROTATION_MODES = ("state", "object")
 BOUNDS = ("hand", "dga", "data")
@@ -104,14 +104,19 @@ class GraspDataset(Dataset):
         return cloud
 
     def __getitem__(self, i: int) -> dict:
+        # `EpochSampler` encodes the epoch into the index (epoch * len + i) so that the
+        # training subsets are reproducible per epoch, in worker processes too.
+        epoch, i = divmod(int(i), len(self))
         gi = int(self.indices[i])
         name = self.records.object_names[gi]
         scale = float(self.records.scales[gi])
         raw = self.records.states[gi]
         cloud = self._scaled_cloud(name, scale)
-        # Training sees a fresh subset each time (DGA); evaluation a fixed one per item so
-        # validation numbers do not move between epochs.
-        gen = None if self.train else torch.Generator().manual_seed(self.seed * 1_000_003 + gi)
+        # Training sees a fresh subset each epoch (DGA); evaluation a fixed one per item so
+        # validation numbers do not move between epochs. Both are seeded, so a resumed
+        # run sees exactly what an uninterrupted one does.
+        item_seed = self.seed * 1_000_003 + gi
+        gen = torch.Generator().manual_seed(item_seed + 7_777_777 * (epoch + 1) if self.train else item_seed)
         n = cloud.shape[0]
         if n >= self.num_points:
             pick = torch.randperm(n, generator=gen)[: self.num_points]
@@ -138,6 +143,30 @@ class GraspDataset(Dataset):
             "object_index": self.object_index[name],
             "scale": torch.tensor(scale),
         }
+
+
+class EpochSampler(Sampler[int]):
+    """Shuffles with a permutation seeded by (seed, epoch) and yields `epoch * n + i`.
+
+    Lightning calls `set_epoch` on samplers that have it, so epoch e of a run resumed from
+    a checkpoint gets the same order, and (through the encoded index) the same point
+    subsets, as epoch e of an uninterrupted run.
+    """
+
+    def __init__(self, n: int, seed: int = 0, shuffle: bool = True) -> None:
+        self.n, self.seed, self.shuffle, self.epoch = n, seed, shuffle, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        order = torch.randperm(self.n, generator=torch.Generator().manual_seed(self.seed * 10_007 + self.epoch)) \
+            if self.shuffle else torch.arange(self.n)
+        base = self.epoch * self.n
+        return iter((base + order).tolist())
 
 
 class GraspDataModule(L.LightningDataModule):
@@ -214,6 +243,10 @@ class GraspDataModule(L.LightningDataModule):
             files.append(self.split_file)
         return files
 
+    def pcd_path(self) -> Path:
+        """The object point-cloud pickle (xyz + normals per object)."""
+        return self.root / self.pcd_file
+
     def split_objects(self) -> dict[str, list[str]]:
         """{"train": [...], "test": [...], ("val": [...])} object names."""
         return read_split_json(self.root / self.split_file)
@@ -277,11 +310,12 @@ class GraspDataModule(L.LightningDataModule):
             return
         self.check_files()
         records = self.read_records()
-        clouds = read_object_pcds(self.root / self.pcd_file)
+        pcd_path = self.pcd_path()
+        clouds = read_object_pcds(pcd_path)
         splits = self.split_objects()
         missing_clouds = sorted(set(records.object_names) - set(clouds))
         if missing_clouds:
-            raise ValueError(f"{self.root / self.pcd_file}: no point cloud for objects {missing_clouds[:5]}"
+            raise ValueError(f"{pcd_path}: no point cloud for objects {missing_clouds[:5]}"
                              f"{' ...' if len(missing_clouds) > 5 else ''} used by {records.source}")
         names = np.asarray(records.object_names)
         keep = np.ones(len(names), dtype=bool)
@@ -315,7 +349,9 @@ class GraspDataModule(L.LightningDataModule):
     def _loader(self, split: str, shuffle: bool, batch_size: int) -> DataLoader:
         if not self.datasets:
             self.setup()
-        return DataLoader(self.datasets[split], batch_size=batch_size, shuffle=shuffle, num_workers=self.num_workers,
+        dataset = self.datasets[split]
+        sampler = EpochSampler(len(dataset), self.seed) if shuffle else None
+        return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=self.num_workers,
                           collate_fn=collate_grasps, persistent_workers=self.num_workers > 0, drop_last=False)
 
     def train_dataloader(self) -> DataLoader:

@@ -134,14 +134,28 @@ def test_object_rotation_mode(tmp_path, name: str) -> None:
     assert _nearest(item["points"], cloud).max() < 1e-5
 
 
-def test_fixed_points_outside_training(tmp_path) -> None:
+def test_point_subsets_fixed_in_evaluation_and_per_epoch_in_training(tmp_path) -> None:
     write_fixture(DexGraspNetDataModule, tmp_path)
     dm = DexGraspNetDataModule(root=tmp_path, num_points=64)
     dm.setup()
-    a, b = dm.datasets["test"][0]["points"], dm.datasets["test"][0]["points"]
-    assert torch.equal(a, b)
-    t1, t2 = dm.datasets["train"][0]["points"], dm.datasets["train"][0]["points"]
-    assert not torch.equal(t1, t2)
+    assert torch.equal(dm.datasets["test"][0]["points"], dm.datasets["test"][0]["points"])
+    train = dm.datasets["train"]
+    # Index e * len + i is item i in epoch e (EpochSampler): reproducible, new each epoch.
+    assert torch.equal(train[0]["points"], train[0]["points"])
+    assert not torch.equal(train[0]["points"], train[len(train)]["points"])
+    assert torch.equal(train[0]["raw_state"], train[len(train)]["raw_state"])
+
+
+def test_epoch_sampler_orders_are_seeded_per_epoch() -> None:
+    from data_modules.base import EpochSampler
+
+    a, b = EpochSampler(10, seed=3), EpochSampler(10, seed=3)
+    first = list(a)
+    a.set_epoch(1)
+    second = list(a)
+    b.set_epoch(1)
+    assert sorted(first) == list(range(10)) and sorted(second) == list(range(10, 20))
+    assert second == list(b) and [i - 10 for i in second] != first
 
 
 def test_missing_root_names_path_and_files(tmp_path) -> None:

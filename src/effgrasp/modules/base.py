@@ -1,0 +1,189 @@
+"""What the flow-matching and diffusion LightningModules share.
+
+- The network arrives built (Hydra `_target_`); its `NetConfig` is saved in the
+  checkpoint so `load_module(path)` can rebuild it without the config tree.
+- State bounds, rotation mode and joint limits come from the DataModule at `setup` and
+  live in buffers / the checkpoint, so a checkpoint samples on its own.
+- Randomness of a training step (noise, times, dropout) is seeded by (seed, global
+  step), so a run resumed from `last.ckpt` takes exactly the steps of an uninterrupted one.
+- Optional EMA of the weights (`torch.optim.swa_utils.AveragedModel`), used for sampling
+  and validation when on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Callable, ClassVar
+
+import lightning as L
+import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+from ..nets import ObjectConditionedNet
+from ..nets.config import EncoderConfig, NetConfig, UNetConfig
+from ..sampling import GraspSampler
+
+__all__ = ["GraspGenerationModule", "CHECKPOINT_FORMAT", "load_module", "net_from_config_dict"]
+
+CHECKPOINT_FORMAT = "effgrasp.ckpt/1"
+
+
+def net_from_config_dict(d: dict) -> ObjectConditionedNet:
+    """Rebuild a network from `dataclasses.asdict(net.config)`."""
+    return ObjectConditionedNet(NetConfig(encoder=EncoderConfig(**d["encoder"]), unet=UNetConfig(**d["unet"])))
+
+
+class GraspGenerationModule(L.LightningModule):
+    """Base LightningModule: a network of object-conditioned hand states.
+
+    Args:
+        net: the network (`effgrasp.nets.build_net(...)`).
+        optimizer: a partial `torch.optim` constructor taking the parameters (Hydra
+            `_partial_: true`); default Adam, lr 1e-4 (paper).
+        scheduler: optional partial LR scheduler taking the optimiser.
+        ema_decay: EMA decay of the weights (None: off); the EMA weights sample and validate.
+        nfe: sampling steps (paper: 100).
+        method: ODE solver for flow ("euler" | "heun").
+        clamp_joints: clamp sampled joints into the limits at the end.
+        seed: base seed of the per-step randomness.
+    """
+
+    kind: ClassVar[str] = "base"
+
+    def __init__(self, net: ObjectConditionedNet, optimizer: Callable | None = None, scheduler: Callable | None = None,
+                 ema_decay: float | None = None, nfe: int = 100, method: str = "euler", clamp_joints: bool = True,
+                 seed: int = 0) -> None:
+        super().__init__()
+        if ema_decay is not None and not 0.0 < ema_decay < 1.0:
+            raise ValueError(f"ema_decay must be in (0, 1) or null, got {ema_decay}")
+        if int(nfe) < 1:
+            raise ValueError(f"nfe must be >= 1, got {nfe}")
+        self.save_hyperparameters(logger=False, ignore=["net"])
+        self.net = net
+        self.net_config = dataclasses.asdict(net.config)
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.ema = AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True) \
+            if ema_decay is not None else None
+        d = net.d_x
+        self.register_buffer("lower", -torch.ones(d))
+        self.register_buffer("upper", torch.ones(d))
+        self.register_buffer("joint_limits", torch.zeros(d - (9 if d == 33 else 3), 2))
+        self.rotation = "state" if d == 33 else "object"
+        self.data_info: dict[str, Any] = {}
+        self.seed = int(seed)
+
+    # ------------------------------------------------------------------ data wiring
+    def setup(self, stage: str) -> None:
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if dm is None:
+            return
+        dm.setup(stage)
+        if dm.state_dim != self.net.d_x:
+            raise ValueError(f"the network models D = {self.net.d_x} but data '{dm.name}' with rotation={dm.rotation!r} "
+                             f"yields D = {dm.state_dim}; set model.net.d_x={dm.state_dim} (or data.rotation)")
+        self.lower.copy_(dm.lower)
+        self.upper.copy_(dm.upper)
+        first = 9 if dm.rotation == "state" else 3
+        self.joint_limits.copy_(torch.stack([dm.lower[first:], dm.upper[first:]], dim=1))
+        self.rotation = dm.rotation
+        self.data_info = {"dataset": dm.name, "rotation": dm.rotation, "bounds": dm.bounds}
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["effgrasp"] = {"format": CHECKPOINT_FORMAT, "kind": self.kind, "net_config": self.net_config,
+                                  "rotation": self.rotation, **self.data_info}
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        meta = checkpoint.get("effgrasp", {})
+        if meta.get("kind") not in (None, self.kind):
+            raise ValueError(f"this checkpoint holds a '{meta['kind']}' model, not a '{self.kind}' one")
+        self.rotation = meta.get("rotation", self.rotation)
+        self.data_info = {k: meta[k] for k in ("dataset", "bounds") if k in meta} | {"rotation": self.rotation}
+
+    # ------------------------------------------------------------------ optimisation
+    def configure_optimizers(self):
+        factory = self.optimizer_factory or (lambda params: torch.optim.Adam(params, lr=1e-4))
+        opt = factory(params=self.net.parameters())
+        if self.scheduler_factory is None:
+            return opt
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": self.scheduler_factory(optimizer=opt),
+                                                    "interval": "step"}}
+
+    def step_generator(self, offset: int = 0) -> torch.Generator:
+        """A generator seeded by (seed, global step): resumed runs draw what uninterrupted ones do."""
+        gen = torch.Generator(device=self.device)
+        gen.manual_seed(self.seed * 1_000_003 + int(self.global_step) * 7919 + offset)
+        return gen
+
+    def on_train_batch_start(self, batch, batch_idx: int) -> None:
+        # Dropout draws from torch's global generator; reseeding it per step from
+        # (seed, step) is what makes a resumed run bit-for-bit the uninterrupted one.
+        torch.manual_seed(self.seed * 1_000_003 + int(self.global_step) * 7919 + 1)
+
+    def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
+        if self.ema is not None:
+            self.ema.update_parameters(self.net)
+
+    def loss(self, net: ObjectConditionedNet, batch: dict, generator: torch.Generator) -> torch.Tensor:
+        raise NotImplementedError
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        loss = self.loss(self.net, batch, self.step_generator())
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=batch["state"].shape[0])
+        return loss
+
+    def validation_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        gen = torch.Generator(device=self.device).manual_seed(self.seed * 31 + batch_idx)
+        loss = self.loss(self.sampling_net, batch, gen)
+        self.log("val/loss", loss, prog_bar=True, on_epoch=True, batch_size=batch["state"].shape[0])
+        return loss
+
+    # ------------------------------------------------------------------ sampling
+    @property
+    def sampling_net(self) -> ObjectConditionedNet:
+        """The EMA network when EMA is on, else the trained one."""
+        return self.ema.module if self.ema is not None else self.net
+
+    def sampler(self, nfe: int | None = None, method: str | None = None) -> GraspSampler:
+        """A `GraspSampler` with this module's network, bounds and settings."""
+        return GraspSampler(self.sampling_net, self.lower, self.upper, rotation=self.rotation, kind=self.kind_for_sampler,
+                            nfe=nfe or self.hparams.nfe, method=method or self.hparams.method,
+                            joint_limits=self.joint_limits if self.hparams.clamp_joints else None,
+                            **self.sampler_parts())
+
+    kind_for_sampler: ClassVar[str] = "flow"
+
+    def sampler_parts(self) -> dict:
+        return {}
+
+
+def load_module(path: str | Path, map_location: str | torch.device = "cpu") -> GraspGenerationModule:
+    """Load a flow-matching or diffusion module from a checkpoint, whatever its config.
+
+    Raises:
+        FileNotFoundError: no such checkpoint.
+        ValueError: not an effgrasp checkpoint, or unreadable.
+    """
+    from .diffusion import DiffusionModule
+    from .flow_matching import FlowMatchingModule
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable checkpoint ({exc})") from exc
+    meta = ckpt.get("effgrasp") if isinstance(ckpt, dict) else None
+    if not meta or meta.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an effgrasp checkpoint (no '{CHECKPOINT_FORMAT}' record)")
+    classes = {"flow": FlowMatchingModule, "ddpm": DiffusionModule}
+    if meta["kind"] not in classes:
+        raise ValueError(f"{path}: unknown model kind {meta['kind']!r}")
+    cls = classes[meta["kind"]]
+    hparams = {k: v for k, v in ckpt.get("hyper_parameters", {}).items() if k not in ("optimizer", "scheduler")}
+    module = cls(net=net_from_config_dict(meta["net_config"]), **hparams)
+    module.on_load_checkpoint(ckpt)
+    module.load_state_dict(ckpt["state_dict"])
+    return module.eval()

@@ -1,0 +1,120 @@
+"""LightningModules: training, checkpoints (kind checks, exact resume) and sampling."""
+
+from __future__ import annotations
+
+import lightning as L
+import pytest
+import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
+from test_data_modules import write_fixture
+
+from data_modules.dexgraspnet import DexGraspNetDataModule
+from effgrasp.energy import PhysicsEnergy
+from effgrasp.flow import EnergyFieldGuidance
+from effgrasp.hand import ShadowHand
+from effgrasp.modules import DiffusionModule, FlowMatchingModule, load_module
+from effgrasp.nets import build_net
+from effgrasp.objects.shapes import make_object
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dexgraspnet")
+    write_fixture(DexGraspNetDataModule, root)
+    return root
+
+
+def _trainer(tmp_path, **kwargs) -> L.Trainer:
+    return L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False,
+                     default_root_dir=tmp_path, deterministic=True, **kwargs)
+
+
+@pytest.mark.parametrize("cls", [FlowMatchingModule, DiffusionModule])
+def test_fast_dev_run_and_checkpoint_round_trip(tmp_path, data_root, cls) -> None:
+    dm = DexGraspNetDataModule(root=data_root, num_points=256, batch_size=8)
+    module = cls(build_net("small", 33), nfe=4)
+    trainer = _trainer(tmp_path, max_epochs=1, enable_checkpointing=False)
+    trainer.fit(module, dm)
+    assert trainer.global_step == 2  # 12 training grasps / batch 8
+    assert torch.allclose(module.lower, dm.lower) and module.data_info["dataset"] == "dexgraspnet"
+    path = tmp_path / "m.ckpt"
+    trainer.save_checkpoint(path)
+    loaded = load_module(path)
+    assert type(loaded) is cls and loaded.rotation == "state"
+    for a, b in zip(module.net.state_dict().values(), loaded.net.state_dict().values()):
+        assert torch.equal(a, b)
+    pts, nrm = dm.object_points("obj_d", 1.0, n=256)
+    out = loaded.sampler().sample(pts, nrm, 3, generator=torch.Generator().manual_seed(0), return_trajectory=True)
+    assert out.states.shape == (3, 33) and out.trajectory.shape == (5, 3, 33)
+    assert torch.isfinite(out.states).all()
+    lim = dm.lower[9:], dm.upper[9:]
+    assert ((out.states[:, 9:] >= lim[0] - 1e-5) & (out.states[:, 9:] <= lim[1] + 1e-5)).all()
+
+
+def test_checkpoint_of_another_kind_is_refused(tmp_path, data_root) -> None:
+    dm = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8)
+    trainer = _trainer(tmp_path, max_steps=1, enable_checkpointing=False)
+    trainer.fit(DiffusionModule(build_net("small", 33), nfe=2), dm)
+    trainer.save_checkpoint(tmp_path / "ddpm.ckpt")
+    flow = FlowMatchingModule(build_net("small", 33))
+    with pytest.raises(ValueError, match="'ddpm' model"):
+        flow.on_load_checkpoint(torch.load(tmp_path / "ddpm.ckpt", weights_only=False))
+    (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="junk.ckpt"):
+        load_module(tmp_path / "junk.ckpt")
+    with pytest.raises(FileNotFoundError, match="missing.ckpt"):
+        load_module(tmp_path / "missing.ckpt")
+
+
+def test_state_size_mismatch_is_reported_before_training(tmp_path, data_root) -> None:
+    dm = DexGraspNetDataModule(root=data_root, num_points=128, rotation="object")
+    with pytest.raises(ValueError, match="D = 33 .* D = 27"):
+        _trainer(tmp_path, max_steps=1).fit(FlowMatchingModule(build_net("small", 33)), dm)
+
+
+def test_resume_matches_uninterrupted_training(tmp_path, data_root) -> None:
+    def run(directory, epochs, ckpt_path=None) -> tuple[FlowMatchingModule, L.Trainer]:
+        L.seed_everything(0, workers=True)
+        dm = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8)
+        module = FlowMatchingModule(build_net("small", 33), ema_decay=0.9)
+        ckpt = ModelCheckpoint(dirpath=directory, save_last=True)
+        trainer = _trainer(directory, max_epochs=epochs, callbacks=[ckpt], num_sanity_val_steps=0)
+        trainer.fit(module, dm, ckpt_path=ckpt_path)
+        return module, trainer
+
+    straight, t_straight = run(tmp_path / "a", 2)
+    run(tmp_path / "b", 1)
+    resumed, t_resumed = run(tmp_path / "b", 2, ckpt_path=tmp_path / "b" / "last.ckpt")
+    assert t_straight.global_step == t_resumed.global_step == 4
+    for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6), f"{name} differs after resume"
+    opt_a = t_straight.optimizers[0].state_dict()["state"]
+    opt_b = t_resumed.optimizers[0].state_dict()["state"]
+    for k in opt_a:
+        assert torch.allclose(opt_a[k]["exp_avg"], opt_b[k]["exp_avg"], atol=1e-7)
+        assert int(opt_a[k]["step"]) == int(opt_b[k]["step"]) == 4
+
+
+def test_guided_sampling_calls_the_energy_once_per_step(data_root) -> None:
+    dm = DexGraspNetDataModule(root=data_root, num_points=256, bounds="hand")
+    dm.setup()
+    module = FlowMatchingModule(build_net("small", 33), nfe=6)
+    module.lower.copy_(dm.lower)
+    module.upper.copy_(dm.upper)
+    hand = ShadowHand(n_surface_points=256)
+    obj = make_object("box", seed=0, n_points=1024)
+    calls = []
+
+    def factory(energy_fn):
+        def counted(x):
+            calls.append(tuple(x.shape))
+            return energy_fn(x)
+
+        return EnergyFieldGuidance(counted, num_proposals=8, sigma_local=0.1, tau=0.05, scale=30.0)
+
+    out = module.sampler().sample(obj.points[:256], obj.normals[:256], 4, guidance=factory, hand=hand, obj=obj,
+                                  energy=PhysicsEnergy(), generator=torch.Generator().manual_seed(1))
+    assert calls == [(4, 8, 33)] * 6
+    assert torch.isfinite(out.states).all() and len(out.guidance_stats) == 6
+    with pytest.raises(ValueError, match="hand and the object"):
+        module.sampler().sample(obj.points[:256], None, 2, guidance=factory)
