@@ -59,7 +59,9 @@ class GraspGenerationModule(L.LightningModule):
             raise ValueError(f"ema_decay must be in (0, 1) or null, got {ema_decay}")
         if int(nfe) < 1:
             raise ValueError(f"nfe must be >= 1, got {nfe}")
-        self.save_hyperparameters(logger=False, ignore=["net"])
+        # The optimiser and scheduler partials stay out of hparams: checkpoints then load
+        # with torch.load(weights_only=True), which Lightning uses when resuming.
+        self.save_hyperparameters(logger=False, ignore=["net", "optimizer", "scheduler"])
         self.net = net
         self.net_config = dataclasses.asdict(net.config)
         self.optimizer_factory = optimizer

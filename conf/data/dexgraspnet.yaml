@@ -1,0 +1,13 @@
+# DexGraspNetDataModule: DGA's release of the dataset; bring the files and set data.root (or EFFGRASP_DEXGRASPNET_ROOT).
+_target_: data_modules.dexgraspnet.DexGraspNetDataModule
+root: ${oc.env:EFFGRASP_DEXGRASPNET_ROOT,null}
+num_points: 2048
+rotation: state          # state (33-D, paper) | object (27-D, DGA: object rotated by R^T)
+bounds: dga              # dga (DGA's fixed bounds) | hand (joint limits, +-0.3 m) | data
+batch_size: 128
+eval_batch_size: null
+num_workers: 0
+seed: ${seed}
+val_split: test
+downsample: true
+max_grasps_per_object: null

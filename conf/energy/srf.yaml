@@ -1,0 +1,5 @@
+# Self-penetration only (ablation line b).
+defaults:
+  - eff
+use_erf: false
+use_spf: false

@@ -1,0 +1,4 @@
+# Self- and external penetration (ablation line d).
+defaults:
+  - eff
+use_spf: false

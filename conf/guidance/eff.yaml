@@ -1,0 +1,11 @@
+# Training-free energy-field guidance (paper Eqs. 11-14): s = 30, tau = 0.05.
+_target_: effgrasp.flow.EnergyFieldGuidance
+_partial_: true
+num_proposals: 32        # K local proposals per grasp and step
+sigma_local: 0.1         # proposal std in normalised state space
+tau: 0.05
+scale: 30.0
+eps: 0.01                # 1 / (1 - t + eps): keeps g finite as t -> 1
+schedule: constant       # constant (paper) | linear (1 - t, Feng et al.)
+t_max: 1.0
+max_norm: null

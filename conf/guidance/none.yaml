@@ -1,0 +1,3 @@
+# @package _global_
+# Vanilla sampling, no guidance.
+guidance: null

@@ -1,0 +1,18 @@
+# The diffusion baseline as in DGA: DDPM, 100 steps, linear beta 1e-4..1e-2, L1 noise loss.
+defaults:
+  - net: small
+_target_: effgrasp.modules.DiffusionModule
+num_steps: 100
+beta_start: 1.0e-4
+beta_end: 1.0e-2
+loss_type: l1
+optimizer:
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 1.0e-4
+scheduler: null
+ema_decay: null
+nfe: ${sampler.nfe}
+method: euler
+clamp_joints: true
+seed: ${seed}

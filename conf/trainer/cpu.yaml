@@ -1,0 +1,10 @@
+_target_: lightning.pytorch.Trainer
+default_root_dir: ${paths.output_dir}
+accelerator: cpu
+devices: 1
+min_epochs: 1
+max_epochs: 50
+check_val_every_n_epoch: 1
+log_every_n_steps: 10
+gradient_clip_val: null
+deterministic: false

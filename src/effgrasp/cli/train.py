@@ -1,0 +1,148 @@
+"""`effgrasp-train`: train a grasp generator from the Hydra config `conf/train.yaml`.
+
+    effgrasp-train experiment=quickstart
+    effgrasp-train data=multidex data.root=/data/MultiDex_UR trainer=gpu
+    effgrasp-train ckpt_path=last            # resume the newest run of this task
+    effgrasp-train -m model=eff_fm,ddpm      # sweep; add hydra/launcher=parallel for joblib
+
+Problems found before training (missing data, unreadable or incompatible checkpoint,
+bad option) end the run with one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from .config import CONF_DIR, find_last_checkpoint, register_resolvers
+from .errors import UserError, fail, unwrap_instantiation_error
+
+__all__ = ["main", "train", "resolve_checkpoint"]
+
+register_resolvers()
+
+
+def resolve_checkpoint(cfg: DictConfig, model) -> str | None:
+    """`ckpt_path` as a checked path: "last" finds the newest; a path must be a
+    readable effgrasp checkpoint of this model's kind and network.
+
+    Raises:
+        UserError: with a one-line explanation.
+    """
+    ckpt = cfg.get("ckpt_path")
+    if ckpt in (None, ""):
+        return None
+    if ckpt == "last":
+        try:
+            ckpt = find_last_checkpoint(cfg.paths.log_dir, cfg.task_name)
+        except FileNotFoundError as exc:
+            raise UserError(str(exc)) from exc
+    path = Path(str(ckpt)).expanduser()
+    if not path.is_file():
+        raise UserError(f"ckpt_path={path}: no such file (give a last.ckpt from logs/<task>/runs/.../checkpoints, "
+                        f"or ckpt_path=last)")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise UserError(f"ckpt_path={path}: not a readable checkpoint ({exc.__class__.__name__})") from exc
+    meta = data.get("effgrasp", {}) if isinstance(data, dict) else {}
+    if not meta:
+        raise UserError(f"ckpt_path={path}: not an effgrasp checkpoint")
+    if meta.get("kind") != model.kind:
+        raise UserError(f"ckpt_path={path} holds a '{meta.get('kind')}' model but model={model.kind}; "
+                        f"use the matching model config (eff_fm for flow, ddpm for ddpm)")
+    if meta.get("net_config") != model.net_config:
+        raise UserError(f"ckpt_path={path} was trained with another network config than model.net "
+                        f"(e.g. a different preset or data.rotation); use the config it was trained with")
+    return str(path)
+
+
+def _callbacks(cfg: DictConfig) -> list:
+    out = []
+    for name, conf in (cfg.get("callbacks") or {}).items():
+        if conf is not None and "_target_" in conf:
+            out.append(hydra.utils.instantiate(conf))
+    return out
+
+
+def _loggers(cfg: DictConfig) -> list:
+    return [hydra.utils.instantiate(c) for c in (cfg.get("logger") or {}).values() if c is not None and "_target_" in c]
+
+
+def train(cfg: DictConfig) -> dict:
+    """Build data, model, callbacks, loggers and trainer from `cfg`, then fit.
+
+    Returns:
+        The final metrics (floats) and the paths of the run's outputs.
+    """
+    import lightning as L
+
+    L.seed_everything(cfg.seed, workers=True)
+    try:
+        datamodule = hydra.utils.instantiate(cfg.data)
+        datamodule.check_files()
+        model = hydra.utils.instantiate(cfg.model)
+        ckpt_path = resolve_checkpoint(cfg, model)
+        callbacks, loggers = _callbacks(cfg), _loggers(cfg)
+        trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    except Exception as exc:  # config and data problems: one clear line, not a traceback
+        raise unwrap_instantiation_error(exc) from exc
+
+    start = time.perf_counter()
+    if cfg.get("train", True):
+        trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+    if cfg.get("test", False):
+        trainer.validate(model, datamodule=datamodule)
+    out_dir = Path(cfg.paths.output_dir)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.as_tensor(v).numel() == 1}
+    ckpt_cb = getattr(trainer, "checkpoint_callback", None)
+    summary = {
+        "task": cfg.task_name,
+        "metrics": metrics,
+        "epochs": int(trainer.current_epoch),
+        "global_step": int(trainer.global_step),
+        "seconds": time.perf_counter() - start,
+        "run_dir": str(out_dir),
+        "last_checkpoint": str(Path(ckpt_cb.dirpath) / "last.ckpt") if ckpt_cb and ckpt_cb.dirpath else None,
+        "best_checkpoint": (ckpt_cb.best_model_path or None) if ckpt_cb else None,
+        "tensorboard": str(out_dir / "tensorboard") if (out_dir / "tensorboard").exists() else None,
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    _print_summary(summary)
+    return summary
+
+
+def _print_summary(summary: dict) -> None:
+    print(f"\n== effgrasp-train: {summary['task']} — {summary['epochs']} epochs, {summary['global_step']} steps, "
+          f"{summary['seconds']:.0f} s")
+    for key, value in sorted(summary["metrics"].items()):
+        print(f"  {key:<28} {value:10.4f}")
+    for key in ("run_dir", "last_checkpoint", "best_checkpoint", "tensorboard"):
+        if summary.get(key):
+            print(f"  {key:<28} {summary[key]}")
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
+def _hydra_main(cfg: DictConfig) -> float | None:
+    try:
+        summary = train(cfg)
+    except UserError as exc:
+        fail("effgrasp-train", exc)
+    metric = cfg.get("optimized_metric")
+    return summary["metrics"].get(metric) if metric else None
+
+
+def main() -> None:
+    """Console entry point."""
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
