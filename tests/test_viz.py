@@ -1,0 +1,41 @@
+"""Rerun recordings: the file holds the object, every hand at every step and the energies."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from rerun.chunk import RrdReader
+
+from effgrasp.hand import ShadowHand
+from effgrasp.objects.shapes import make_shape
+from effgrasp.viz import write_trajectory_recording
+
+
+@pytest.fixture(scope="module")
+def hand() -> ShadowHand:
+    return ShadowHand(n_surface_points=256)
+
+
+@pytest.mark.parametrize("mode", ["points", "mesh"])
+def test_recording_holds_object_hands_steps_and_energies(tmp_path, hand: ShadowHand, mode: str) -> None:
+    steps, n = 4, 2
+    traj = hand.rest_state(steps * n).reshape(steps, n, 33).clone()
+    traj[..., 1] = torch.linspace(0.3, 0.05, steps)[:, None]  # hands approach along y
+    energies = {"total": torch.rand(steps, n), "erf": torch.zeros(steps, n)}
+    sim = [{"suc6": True, "suc1": True, "pen_mm": 1.5}, {"suc6": False, "suc1": False, "pen_mm": 0.0}]
+    path = write_trajectory_recording(tmp_path / "traj.rrd", make_shape("mug", 0), hand, traj, energies, sim,
+                                      mode=mode, times=torch.linspace(0, 1, steps))
+    assert path.is_file() and not list(tmp_path.glob(".*.tmp"))
+    summary = RrdReader(path).store().summary()
+    entities = RrdReader(path).store().schema().entity_paths()
+    assert "/object" in entities and "/grasps/0/hand" in entities and "/grasps/1/hand" in entities
+    assert "/energy/total/1" in entities and "/sim/0" in entities
+    line = next(ln for ln in summary.splitlines() if ln.startswith("/grasps/1/hand "))
+    assert f"rows={steps}" in line and "flow_step" in line
+
+
+def test_bad_arguments(tmp_path, hand: ShadowHand) -> None:
+    with pytest.raises(ValueError, match="mode"):
+        write_trajectory_recording(tmp_path / "x.rrd", make_shape("box", 0), hand, hand.rest_state(2)[None], mode="video")
+    with pytest.raises(ValueError, match="trajectory"):
+        write_trajectory_recording(tmp_path / "x.rrd", make_shape("box", 0), hand, hand.rest_state(2))
