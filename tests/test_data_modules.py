@@ -85,6 +85,15 @@ def write_fixture(cls, root, per_object: int = 4, seed: int = 0) -> dict:
     else:
         write_dga_grasps(grasp_path, states, names, [scales[nm] for nm in names])
     write_object_pcds(root / "object_pcds_nors.pkl", stored)
+    if cls is DexGraspNetDataModule:
+        # Meshes as DexGraspNet ships them: unit scale, multiplied by the grasp's scale.
+        import trimesh
+
+        (root / "obj_scale_urdf").mkdir(exist_ok=True)
+        for i, name in enumerate(train + test):
+            mesh = trimesh.creation.icosphere(subdivisions=3)
+            mesh.apply_scale(np.array([0.03 + 0.01 * i, 0.04, 0.05]) / scales[name])
+            mesh.export(root / "obj_scale_urdf" / f"{name}.obj")
     if cls.split_file:
         write_split_json(root / cls.split_file, {"train": train, "test": test})
     return {"states": states, "names": names, "clouds": true_clouds, "scales": scales, "train": train, "test": test}

@@ -1,0 +1,125 @@
+"""GuidedSamplingCallback: sample grasps for validation objects, vanilla and guided side by side.
+
+Every `every_n_epochs` validations, for the first `max_objects` objects of the split, it
+samples `grasps_per_object` grasps with the module's sampler once per variant
+(`vanilla`: no guidance; `guided`: the configured guidance with the configured energy),
+logs the final grasps' energy terms (`val/<variant>/erf|spf|srf|total`) and the time per
+grasp, and writes one grasp file per variant into `<run dir>/samples/`. The simulation
+and rerun callbacks read what it produced (`latest`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import lightning as L
+import torch
+
+from effgrasp.energy import PhysicsEnergy
+from effgrasp.io.grasps import load_object, save_grasps
+
+from .common import due, guarded, run_dir
+
+__all__ = ["GuidedSamplingCallback"]
+
+
+class GuidedSamplingCallback(L.Callback):
+    """Sample and score grasps on validation objects during training.
+
+    Args:
+        every_n_epochs: run on epochs N, 2N, ... and the last one (0: never).
+        split: the DataModule split whose objects are sampled.
+        max_objects: how many of its objects (name order).
+        grasps_per_object: grasps per object and variant.
+        guidance: a guidance factory (Hydra partial of `EnergyFieldGuidance` /
+            `GradientGuidance`) for the `guided` variant; None runs vanilla only.
+        energy: the energy for guidance and for the logged energy terms.
+        nfe: sampling steps (None: the module's).
+        n_surface_points: hand surface points for the energies.
+        hand_urdf: the hand description of the dataset (None: gymnasium-robotics MJCF).
+        seed: sampling seed (fixed, so epochs are comparable).
+        keep_trajectories: keep ODE trajectories (set automatically when a
+            `RerunTrajectoryCallback` is present).
+    """
+
+    def __init__(self, every_n_epochs: int = 5, split: str = "val", max_objects: int = 4, grasps_per_object: int = 8,
+                 guidance: Callable | None = None, energy: PhysicsEnergy | None = None, nfe: int | None = None,
+                 n_surface_points: int = 1024, hand_urdf: str | None = None, seed: int = 0,
+                 keep_trajectories: bool = False) -> None:
+        super().__init__()
+        if grasps_per_object < 1 or max_objects < 1:
+            raise ValueError(f"grasps_per_object and max_objects must be >= 1, got {grasps_per_object}, {max_objects}")
+        self.every_n_epochs, self.split = int(every_n_epochs), split
+        self.max_objects, self.grasps_per_object = int(max_objects), int(grasps_per_object)
+        self.variants = {"vanilla": None} | ({"guided": guidance} if guidance is not None else {})
+        self.energy = energy or PhysicsEnergy()
+        self.nfe, self.n_surface_points, self.hand_urdf = nfe, int(n_surface_points), hand_urdf
+        self.seed, self.keep_trajectories = int(seed), bool(keep_trajectories)
+        self.latest: dict | None = None
+        self._hand = None
+        self._objects: dict[str, object] = {}
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        from .rerun_trajectory import RerunTrajectoryCallback
+
+        if any(isinstance(cb, RerunTrajectoryCallback) for cb in trainer.callbacks):
+            self.keep_trajectories = True
+
+    def hand(self, device: torch.device):
+        if self._hand is None:
+            from effgrasp.hand import ShadowHand
+
+            self._hand = ShadowHand(n_surface_points=self.n_surface_points, urdf_path=self.hand_urdf)
+        return self._hand.to(device)
+
+    def object_model(self, entry: dict, device: torch.device):
+        if entry["name"] not in self._objects:
+            self._objects[entry["name"]] = load_object(entry, n_points=2048)
+        return self._objects[entry["name"]].to(device)
+
+    @torch.no_grad()
+    @guarded("guided_sampling")
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if not due(trainer, self.every_n_epochs):
+            return
+        dm = trainer.datamodule
+        device = pl_module.device
+        entries = [dict(name=o.name, mesh_path=o.mesh_path, scale=o.scale, **({"recipe": o.recipe} if o.recipe else {}))
+                   for o in dm.objects(self.split)[: self.max_objects]]
+        hand = self.hand(device)
+        sampler = pl_module.sampler(nfe=self.nfe)
+        out_dir = run_dir(trainer) / "samples"
+        latest = {"epoch": trainer.current_epoch, "objects": entries, "files": {}, "trajectories": {},
+                  "sampler": sampler, "hand": hand, "energy": self.energy}
+        was_training = pl_module.training
+        pl_module.eval()
+        for variant, guidance in self.variants.items():
+            states, index, trajs, seconds = [], [], [], 0.0
+            terms = {"total": [], "erf": [], "spf": [], "srf": []}
+            for k, entry in enumerate(entries):
+                obj = self.object_model(entry, device)
+                points, normals = dm.object_points(entry["name"], entry["scale"], seed=self.seed)
+                gen = torch.Generator(device=device).manual_seed(self.seed * 1009 + k)
+                res = sampler.sample(points, normals, self.grasps_per_object, guidance=guidance, hand=hand, obj=obj,
+                                     energy=self.energy, generator=gen, return_trajectory=self.keep_trajectories)
+                e = self.energy(hand, obj, res.states)
+                for name in terms:
+                    terms[name].append(getattr(e, name))
+                states.append(res.states.cpu())
+                index.append(torch.full((self.grasps_per_object,), k, dtype=torch.long))
+                trajs.append(sampler.trajectory_states(res).cpu() if self.keep_trajectories else None)
+                seconds += res.seconds
+            n = len(entries) * self.grasps_per_object
+            for name, values in terms.items():
+                pl_module.log(f"val/{variant}/{name}", torch.cat(values).mean(), sync_dist=False)
+            pl_module.log(f"val/{variant}/ms_per_grasp", 1e3 * seconds / n)
+            path = save_grasps(out_dir / f"epoch{trainer.current_epoch:03d}_{variant}.pt", torch.cat(states),
+                               torch.cat(index), entries, hand=hand.record(), variant=variant,
+                               epoch=trainer.current_epoch, nfe=sampler.nfe, method=sampler.method,
+                               kind=sampler.kind, energy=self.energy.config())
+            latest["files"][variant] = Path(path)
+            latest["trajectories"][variant] = trajs
+        if was_training:
+            pl_module.train()
+        self.latest = latest

@@ -1,0 +1,80 @@
+"""Validation callbacks: sampling, simulation and rerun during a (tiny) training run."""
+
+from __future__ import annotations
+
+import functools
+
+import lightning as L
+import pytest
+import torch
+from rerun.chunk import RrdReader
+from test_data_modules import write_fixture
+
+from callbacks import GuidedSamplingCallback, RerunTrajectoryCallback, SimulationEvalCallback
+from data_modules.dexgraspnet import DexGraspNetDataModule
+from effgrasp.energy import PhysicsEnergy
+from effgrasp.flow import EnergyFieldGuidance
+from effgrasp.io.grasps import load_grasps
+from effgrasp.modules import FlowMatchingModule
+from effgrasp.nets import build_net
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dexgraspnet")
+    write_fixture(DexGraspNetDataModule, root)
+    return root
+
+
+def _fit(tmp_path, data_root, callbacks, epochs: int = 2) -> tuple[L.Trainer, FlowMatchingModule]:
+    dm = DexGraspNetDataModule(root=data_root, num_points=256, batch_size=8, bounds="hand")
+    module = FlowMatchingModule(build_net("small", 33), nfe=3)
+    trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=L.pytorch.loggers.CSVLogger(tmp_path),
+                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                        num_sanity_val_steps=0, default_root_dir=tmp_path, callbacks=callbacks)
+    trainer.fit(module, dm)
+    return trainer, module
+
+
+def _sampling(**kwargs) -> GuidedSamplingCallback:
+    guidance = functools.partial(EnergyFieldGuidance, num_proposals=4, sigma_local=0.05, tau=0.05, scale=30.0)
+    return GuidedSamplingCallback(every_n_epochs=2, max_objects=1, grasps_per_object=2, guidance=guidance,
+                                  energy=PhysicsEnergy(), n_surface_points=256, **kwargs)
+
+
+def test_sampling_and_rerun_callbacks_write_files_and_log(tmp_path, data_root) -> None:
+    sampling, rerun = _sampling(), RerunTrajectoryCallback(n_grasps=2)
+    trainer, _ = _fit(tmp_path, data_root, [sampling, rerun])
+    assert sampling.keep_trajectories, "a rerun callback asks the sampler to keep trajectories"
+    assert sampling.latest["epoch"] == 1  # epoch 2 of 2 (every_n_epochs=2), not epoch 1
+    for variant in ("vanilla", "guided"):
+        grasps = load_grasps(sampling.latest["files"][variant])
+        assert grasps["states"].shape == (2, 33) and grasps["meta"]["variant"] == variant
+        assert f"val/{variant}/erf" in trainer.callback_metrics
+        rrd = tmp_path / "rerun" / f"epoch001_{variant}.rrd"
+        assert rrd.is_file()
+        entities = RrdReader(rrd).store().schema().entity_paths()
+        assert "/grasps/1/hand" in entities and "/energy/spf/0" in entities
+
+
+def test_a_failing_evaluation_does_not_stop_training(tmp_path, data_root, monkeypatch) -> None:
+    sampling = _sampling()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated sampler failure")
+
+    monkeypatch.setattr(FlowMatchingModule, "sampler", broken)
+    with pytest.warns(UserWarning, match="guided_sampling failed"):
+        trainer, _ = _fit(tmp_path, data_root, [sampling])
+    assert trainer.current_epoch == 2 and sampling.failures == 1
+    assert trainer.callback_metrics["val/guided_sampling_failed"] == 1.0
+
+
+@pytest.mark.slow
+def test_simulation_callback_logs_paper_metrics(tmp_path, data_root) -> None:
+    sampling, sim = _sampling(), SimulationEvalCallback(workers=1)
+    trainer, _ = _fit(tmp_path, data_root, [sampling, sim])
+    for key in ("val/suc6", "val/suc1", "val/pen_mm", "val/guided/suc6", "val/vanilla/suc1"):
+        assert key in trainer.callback_metrics, key
+    assert 0.0 <= float(trainer.callback_metrics["val/suc6"]) <= 100.0
+    assert (tmp_path / "samples" / "epoch001_guided.metrics.json").is_file()
