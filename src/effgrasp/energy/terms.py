@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import torch
 
+from ..objects.surface import nearest_points
+
 __all__ = [
     "erf_eff",
     "spf_eff",
@@ -26,28 +28,21 @@ __all__ = [
 ]
 
 
-def nearest_point_distance(query: torch.Tensor, cloud: torch.Tensor, chunk: int = 1 << 22) -> tuple[torch.Tensor, torch.Tensor]:
+def nearest_point_distance(query: torch.Tensor, cloud: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Distance from each query point to its nearest cloud point, and that point's index.
+
+    Delegates to `effgrasp.objects.surface.nearest_points` (a k-d tree on the CPU, where
+    it measured ~70x faster than chunked cdist, and chunked cdist on GPUs); the distance
+    is recomputed from the chosen point, so it is exact and differentiable.
 
     Args:
         query: (..., Q, 3) points.
         cloud: (P, 3) points (the object's point cloud).
-        chunk: the most query x cloud pairs formed at once, bounding memory.
 
     Returns:
         distance (..., Q) and index (..., Q) into `cloud`.
     """
-    lead, q = query.shape[:-2], query.shape[-2]
-    flat = query.reshape(-1, 3)
-    rows = max(1, chunk // max(1, cloud.shape[0]))
-    dist, idx = [], []
-    for start in range(0, flat.shape[0], rows):
-        # Chunks bound memory: (rows, P) distances, never (B*K*Q, P) at once.
-        d = torch.cdist(flat[start:start + rows].unsqueeze(0), cloud.unsqueeze(0)).squeeze(0)
-        val, arg = d.min(dim=-1)
-        dist.append(val)
-        idx.append(arg)
-    return torch.cat(dist).reshape(*lead, q), torch.cat(idx).reshape(*lead, q)
+    return nearest_points(query, cloud)
 
 
 def erf_eff(hand_sdf: torch.Tensor) -> torch.Tensor:

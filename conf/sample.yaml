@@ -1,0 +1,31 @@
+# effgrasp-sample: grasps from a checkpoint for an object mesh or a dataset split.
+#   effgrasp-sample object=mug.obj object_scale=0.001 n=32 nfe=100 guidance=eff out=grasps.pt rerun=traj.rrd
+#   effgrasp-sample data=synthetic split=test n=16 guidance=none
+#   effgrasp-sample -m guidance.scale=0,10,30 object=mug.obj   # sensitivity sweep, summary table at the end
+defaults:
+  - _self_
+  - paths: default
+  - data: null
+  - guidance: eff
+  - energy: eff
+  - hydra: default
+  - optional local: default
+
+task_name: sample
+ckpt_path: checkpoints/synthetic_small.ckpt
+object: null             # a mesh file (.obj/.stl/.ply/.glb) in metres x object_scale
+object_scale: 1.0
+object_points: 2048      # object points the network sees
+split: test              # with data=...: the split whose objects are sampled
+max_objects: null        # with data=...: at most this many objects
+n: 32                    # grasps per object
+nfe: 100                 # sampling steps (paper: 100)
+method: null             # euler | heun (flow); null: the checkpoint's
+seed: 0
+device: cpu              # cpu | cuda
+hand_urdf: null          # the dataset's hand URDF, where it is not the gymnasium-robotics MJCF
+n_surface_points: 2048   # hand points for the energies
+out: ${paths.output_dir}/grasps.pt
+rerun: null              # write the sampling trajectories of the first object here (.rrd)
+rerun_grasps: 4
+rerun_mode: points       # points | mesh
