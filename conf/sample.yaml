@@ -26,6 +26,8 @@ device: cpu              # cpu | cuda
 hand_urdf: null          # the dataset's hand URDF, where it is not the gymnasium-robotics MJCF
 n_surface_points: 2048   # hand points for the energies
 out: ${paths.output_dir}/grasps.pt
+evaluate: false          # also simulate the grasps (effgrasp.sim) and add Suc.6/Suc.1/Pen/Div
+eval_workers: null       # simulation processes (null: all cores)
 rerun: null              # write the sampling trajectories of the first object here (.rrd)
 rerun_grasps: 4
 rerun_mode: points       # points | mesh

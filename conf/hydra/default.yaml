@@ -10,3 +10,6 @@ job_logging:
   handlers:
     file:
       filename: ${hydra.runtime.output_dir}/${task_name}.log
+callbacks:
+  sweep_summary:
+    _target_: effgrasp.cli.sweep.SweepSummary

@@ -95,6 +95,14 @@ def sample(cfg: DictConfig) -> dict:
                "ms_per_grasp": 1e3 * seconds / n_total, **meta,
                "energy": {name: {"mean": float(torch.cat(v).mean()), "median": float(torch.cat(v).median())}
                           for name, v in terms.items()}}
+    per_grasp = None
+    if cfg.get("evaluate", False):
+        from effgrasp.sim import evaluate, write_json
+
+        metrics = evaluate(out, workers=cfg.get("eval_workers"), per_grasp=True, progress=True)
+        write_json(metrics, out.with_suffix(".metrics.json"))
+        summary["sim"] = {k: metrics.get(k) for k in ("suc6", "suc1", "pen_mm", "div", "n")}
+        per_grasp = metrics.get("per_grasp")
     if first_traj is not None:
         from effgrasp.viz import write_trajectory_recording
 
@@ -102,7 +110,8 @@ def sample(cfg: DictConfig) -> dict:
         traj = traj[:, : int(cfg.rerun_grasps)]
         e = energy(hand, obj, traj.to(cfg.device))
         path = write_trajectory_recording(Path(str(cfg.rerun)).expanduser(), obj.mesh, hand, traj,
-                                          {k: getattr(e, k).cpu() for k in terms}, mode=cfg.rerun_mode,
+                                          {k: getattr(e, k).cpu() for k in terms},
+                                          per_grasp[: traj.shape[1]] if per_grasp else None, mode=cfg.rerun_mode,
                                           times=torch.linspace(0, 1, traj.shape[0]))
         summary["rerun"] = str(path)
     out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -119,6 +128,10 @@ def _print(summary: dict) -> None:
     for name, stats in summary["energy"].items():
         unit = "" if name == "total" else " m"
         print(f"  {name:<6} mean / median       {stats['mean']:9.4f} / {stats['median']:.4f}{unit}")
+    if summary.get("sim"):
+        sim = summary["sim"]
+        print(f"  Suc.6 / Suc.1                {sim['suc6']:9.1f} / {sim['suc1']:.1f} %")
+        print(f"  Pen / Div                    {sim['pen_mm']:9.2f} mm / {sim['div'] or 0.0:.3f} rad")
     print(f"  grasps                       {summary['grasps']}")
     if summary.get("rerun"):
         print(f"  rerun                        {summary['rerun']}   (play: rerun {summary['rerun']})")

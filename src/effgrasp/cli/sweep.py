@@ -1,0 +1,98 @@
+"""A Hydra callback that ends every multirun with one table across its jobs.
+
+Each job of `effgrasp-train` / `effgrasp-sample` writes a JSON summary into its job
+directory; at the end of the sweep this collects them with the job's overrides and
+writes `summary.csv` and `summary.md` into the multirun directory (and prints the
+Markdown), so a sensitivity study is one command, e.g.
+
+    effgrasp-sample -m guidance.scale=0,10,30,100 object=mug.obj evaluate=true
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["SweepSummary", "collect_rows", "write_tables"]
+
+SUMMARY_FILES = ("train_summary.json", "grasps.json", "summary.json")
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for key, value in d.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{name}."))
+        elif isinstance(value, (int, float, str, bool)) or value is None:
+            out[name] = value
+    return out
+
+
+def collect_rows(sweep_dir: Path) -> list[dict[str, Any]]:
+    """One row per job directory under `sweep_dir`: its overrides and summary values."""
+    rows = []
+    jobs = sorted((p for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()), key=lambda p: int(p.name))
+    for job in jobs:
+        row: dict[str, Any] = {"job": int(job.name)}
+        overrides = job / ".hydra" / "overrides.yaml"
+        if overrides.is_file():
+            for item in OmegaConf.load(overrides):
+                key, _, value = str(item).partition("=")
+                row[key.lstrip("+~")] = value
+        summary = next((job / f for f in SUMMARY_FILES if (job / f).is_file()), None)
+        if summary is None:
+            row["status"] = "no summary (failed?)"
+        else:
+            data = json.loads(summary.read_text())
+            keep = {k: v for k, v in data.items() if k in ("metrics", "energy", "sim", "ms_per_grasp", "seconds",
+                                                            "global_step")}
+            row.update(_flatten(keep))
+            row["status"] = "ok"
+        rows.append(row)
+    return rows
+
+
+def write_tables(rows: list[dict[str, Any]], sweep_dir: Path) -> str:
+    """Write summary.csv and summary.md into `sweep_dir`; returns the Markdown."""
+    columns: list[str] = []
+    for row in rows:
+        columns += [c for c in row if c not in columns]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    (sweep_dir / "summary.csv").write_text(buf.getvalue())
+
+    def fmt(v: Any) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else ("" if v is None else str(v))
+
+    # The Markdown keeps what tells jobs apart: overrides that vary, and the results.
+    shown = [c for c in columns
+             if not c.endswith(".median") and (len(rows) < 2 or c in ("job", "status") or "." in c and c.split(".")[0]
+                                               in ("metrics", "energy", "sim") or c in ("ms_per_grasp", "seconds")
+                                               or len({str(r.get(c)) for r in rows}) > 1)]
+    lines = ["| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
+    lines += ["| " + " | ".join(fmt(r.get(c)) for c in shown) + " |" for r in rows]
+    md = "\n".join(lines) + "\n"
+    (sweep_dir / "summary.md").write_text(md)
+    return md
+
+
+class SweepSummary(Callback):
+    """Hydra callback: `on_multirun_end` writes the cross-job tables."""
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        sweep_dir = Path(config.hydra.sweep.dir)
+        if not sweep_dir.is_dir():
+            return
+        rows = collect_rows(sweep_dir)
+        if rows:
+            md = write_tables(rows, sweep_dir)
+            print(f"\n== sweep summary ({len(rows)} jobs): {sweep_dir / 'summary.csv'}\n{md}")
