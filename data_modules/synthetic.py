@@ -1,0 +1,101 @@
+"""The embedded synthetic dataset (`data/synthetic/`, built by `effgrasp-data synth`).
+
+Same files and loader path as DGA's datasets (grasps `.pt`, `grasp.json`, point clouds),
+plus `objects.json` recipes: meshes and the 10240-point clouds are rebuilt from the
+recipes into the cache dir on first use (they would not fit the repository), never into
+the dataset folder. Hand: the gymnasium-robotics ShadowHand; states in its root frame.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from effgrasp.io.dga import read_split_json, write_object_pcds
+
+from .base import GraspDataModule
+
+__all__ = ["SyntheticDataModule", "default_root", "build_point_clouds"]
+
+N_CLOUD_POINTS = 10240
+
+
+def default_root() -> Path:
+    """The dataset shipped in the repository: `<repo>/data/synthetic`."""
+    return Path(__file__).resolve().parents[1] / "data" / "synthetic"
+
+
+def build_point_clouds(recipes: dict[str, dict], path: Path, n_points: int = N_CLOUD_POINTS,
+                       progress: bool = True) -> None:
+    """Sample (n, 6) xyz + normal clouds of every recipe's mesh and write them to `path`."""
+    from tqdm.auto import tqdm
+
+    from effgrasp.objects.shapes import make_shape
+    from effgrasp.objects.surface import sample_surface
+
+    clouds = {}
+    for name, recipe in tqdm(recipes.items(), desc="object point clouds", unit="obj", disable=not progress):
+        mesh = make_shape(recipe["family"], int(recipe["seed"]))
+        points, normals = sample_surface(mesh, n_points, seed=int(recipe["seed"]))
+        clouds[name] = np.concatenate([points, normals], axis=1).astype(np.float32)
+    write_object_pcds(path, clouds)
+
+
+class SyntheticDataModule(GraspDataModule):
+    """effgrasp's own procedural objects and simulation-verified grasps.
+
+    Args:
+        root: the dataset folder (default: the shipped `data/synthetic`).
+        cache_dir: where the point clouds are built (default `$EFFGRASP_CACHE` or
+            `~/.cache/effgrasp`).
+        **kwargs: see `GraspDataModule` (bounds default to "hand", validation to "val").
+    """
+
+    name = "synthetic"
+    source_hint = "Rebuild it with `effgrasp-data synth --out DIR` (or `git checkout data/synthetic`)."
+    point_scale = "multiply"
+    default_bounds = "hand"
+
+    def __init__(self, root: str | Path | None = None, cache_dir: str | Path | None = None, val_split: str = "val",
+                 **kwargs) -> None:
+        super().__init__(root=root if root is not None else default_root(), val_split=val_split, **kwargs)
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self._recipes: dict[str, dict] | None = None
+
+    def grasp_relpath(self) -> str:
+        from effgrasp.synth.build import GRASP_FILE
+
+        return GRASP_FILE
+
+    def expected_relpaths(self) -> list[str]:
+        return [self.grasp_relpath(), "grasp.json", "objects.json"]
+
+    def recipes(self) -> dict[str, dict]:
+        """`objects.json`: name -> {"family", "seed", "scale", "split"} (read once)."""
+        if self._recipes is None:
+            self._recipes = json.loads((self.root / "objects.json").read_text())
+        return self._recipes
+
+    def pcd_path(self) -> Path:
+        from effgrasp.objects.sdf import default_cache_dir
+
+        recipes = self.recipes()
+        digest = hashlib.sha1(json.dumps(recipes, sort_keys=True).encode()).hexdigest()[:16]
+        cache = self.cache_dir or default_cache_dir()
+        path = Path(cache) / "synthetic" / f"pcds_{digest}_{N_CLOUD_POINTS}.pkl"
+        if not path.is_file():
+            build_point_clouds(recipes, path)
+        return path
+
+    def split_objects(self) -> dict[str, list[str]]:
+        return read_split_json(self.root / "grasp.json")
+
+    def mesh_path(self, name: str) -> None:
+        return None
+
+    def object_recipe(self, name: str) -> dict:
+        recipe = self.recipes()[name]
+        return {"family": recipe["family"], "seed": int(recipe["seed"])}

@@ -1,0 +1,153 @@
+"""`effgrasp-data`: build, inspect and export grasp datasets.
+
+    effgrasp-data synth --out data/synthetic [--objects 300 --grasps-per-object 40 --workers 2 --seed 0]
+    effgrasp-data synth --out /tmp/mini --preset mini        # a tiny dataset for tests (< 2 min)
+    effgrasp-data inspect data/synthetic
+    effgrasp-data export data/synthetic --split test --limit 64 --out gt.pt   # then effgrasp-eval gt.pt
+    effgrasp-data export /data/DexGraspNet --dataset dexgraspnet --split test --out gt.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import torch
+
+__all__ = ["main", "build_parser", "inspect_dataset", "export_dataset"]
+
+DATASETS = {
+    "synthetic": "data_modules.synthetic.SyntheticDataModule",
+    "dexgraspnet": "data_modules.dexgraspnet.DexGraspNetDataModule",
+    "unidexgrasp": "data_modules.unidexgrasp.UniDexGraspDataModule",
+    "realdex": "data_modules.realdex.RealDexDataModule",
+    "dexgrab": "data_modules.dexgrab.DexGRABDataModule",
+    "multidex": "data_modules.multidex.MultiDexDataModule",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="effgrasp-data", description="Build, inspect and export grasp datasets.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    synth = sub.add_parser("synth", help="build (or resume) the synthetic dataset")
+    synth.add_argument("--out", required=True, help="dataset folder (resumes an interrupted build there)")
+    synth.add_argument("--preset", choices=("full", "mini"), default="full")
+    for name, kind in (("objects", int), ("grasps-per-object", int), ("eval-grasps-per-object", int),
+                       ("workers", int), ("seed", int), ("steps", int), ("batch", int), ("max-attempts", int)):
+        synth.add_argument(f"--{name}", type=kind, default=None, help="override the preset's value")
+    synth.add_argument("--require", choices=("suc6", "suc1"), default=None)
+    synth.add_argument("--no-progress", action="store_true")
+    inspect = sub.add_parser("inspect", help="counts, splits, yield and a per-family table")
+    inspect.add_argument("dir")
+    inspect.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic")
+    export = sub.add_parser("export", help="write a split's grasps as a grasp file (for effgrasp-eval / rerun)")
+    export.add_argument("dir")
+    export.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic")
+    export.add_argument("--split", choices=("train", "val", "test"), default="test")
+    export.add_argument("--limit", type=int, default=None, help="at most this many grasps (per object with --per-object)")
+    export.add_argument("--per-object", action="store_true", help="apply --limit per object")
+    export.add_argument("--out", required=True)
+    return parser
+
+
+def _module(dataset: str, root: str):
+    import importlib
+
+    mod, _, cls = DATASETS[dataset].rpartition(".")
+    return getattr(importlib.import_module(mod), cls)(root=root)
+
+
+def inspect_dataset(root: str, dataset: str = "synthetic") -> dict:
+    """Counts per split, yield and per-family figures (those of the manifest if present)."""
+    dm = _module(dataset, root)
+    info = dm.describe()
+    manifest_path = Path(root) / "manifest.json"
+    if manifest_path.is_file():
+        manifest = json.loads(manifest_path.read_text())
+        info["yield"] = manifest.get("yield")
+        info["per_family"] = manifest.get("per_family")
+        info["built_by"] = manifest.get("command")
+        info["code_version"] = manifest.get("code_version")
+        info["objects_below_target"] = manifest.get("objects_below_target")
+    return info
+
+
+def export_dataset(root: str, out: str, dataset: str = "synthetic", split: str = "test", limit: int | None = None,
+                   per_object: bool = False) -> Path:
+    """Write a split's grasps as an `effgrasp.grasps/1` file (de-normalised, canonical frame)."""
+    from effgrasp.io.grasps import save_grasps
+
+    dm = _module(dataset, root)
+    dm.setup()
+    entries = dm.objects(split)
+    index_of = {e.name: i for i, e in enumerate(entries)}
+    ds = dm.datasets[split]
+    chosen, counts = [], {}
+    for gi in ds.indices.tolist():
+        name = dm.records.object_names[gi]
+        counts[name] = counts.get(name, 0) + 1
+        if limit is not None and (counts[name] if per_object else len(chosen) + 1) > limit:
+            continue
+        chosen.append(gi)
+    if not chosen:
+        raise ValueError(f"{root}: split {split!r} has no grasps")
+    states = dm.records.states[chosen]
+    object_index = torch.tensor([index_of[dm.records.object_names[g]] for g in chosen])
+    objects = [dict(name=e.name, mesh_path=e.mesh_path, scale=e.scale, **({"recipe": e.recipe} if e.recipe else {}))
+               for e in entries]
+    used = sorted(set(object_index.tolist()))
+    remap = {old: new for new, old in enumerate(used)}
+    object_index = torch.tensor([remap[i] for i in object_index.tolist()])
+    return save_grasps(out, states, object_index, [objects[i] for i in used], source=str(root), dataset=dataset,
+                       split=split, ground_truth=True)
+
+
+def _print_inspect(info: dict) -> None:
+    print(f"dataset {info['name']} at {info['root']} (state dim {info['state_dim']}, bounds {info['bounds']})")
+    print(f"  {'split':<8}{'objects':>8}{'grasps':>9}")
+    for split, row in info["splits"].items():
+        print(f"  {split:<8}{row['objects']:>8}{row['grasps']:>9}")
+    if info.get("yield"):
+        y = info["yield"]
+        print(f"  yield: {y['verified']} verified of {y['optimised']} optimised "
+              f"({100 * y['verified_per_optimised']:.1f} %), {y['geometric_accepted']} passed the geometric filter")
+    if info.get("per_family"):
+        print(f"  {'family':<12}{'objects':>8}{'verified':>10}{'yield %':>9}")
+        for fam, row in sorted(info["per_family"].items()):
+            print(f"  {fam:<12}{row['objects']:>8}{row['verified']:>10}{100 * row['verified'] / max(1, row['optimised']):>9.1f}")
+    if info.get("objects_below_target"):
+        print(f"  below target: {len(info['objects_below_target'])} objects")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "synth":
+            from effgrasp.synth.build import PRESETS, build_dataset
+
+            overrides = {k: v for k, v in {
+                "objects": args.objects, "grasps_per_object": args.grasps_per_object,
+                "eval_grasps_per_object": args.eval_grasps_per_object, "workers": args.workers, "seed": args.seed,
+                "steps": args.steps, "batch": args.batch, "max_attempts": args.max_attempts,
+                "require": args.require}.items() if v is not None}
+            config = dataclasses.replace(PRESETS[args.preset], **overrides)
+            command = "effgrasp-data " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+            manifest = build_dataset(args.out, config, progress=not args.no_progress, command=command)
+            print(json.dumps({k: manifest[k] for k in ("counts", "yield", "build_seconds_this_run")}, indent=1))
+        elif args.command == "inspect":
+            _print_inspect(inspect_dataset(args.dir, args.dataset))
+        else:
+            path = export_dataset(args.dir, args.out, args.dataset, args.split, args.limit, args.per_object)
+            print(f"wrote {path}")
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"effgrasp-data: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

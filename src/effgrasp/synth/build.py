@@ -1,0 +1,282 @@
+"""Build the embedded synthetic grasp dataset: procedural objects, optimised grasps,
+verified in pybullet, stored in DGA's layout.
+
+Layout of a dataset folder (`data/synthetic/` ships with the project):
+- `objects.json`: `{name: {"family", "seed", "scale", "split"}}`, the recipes; meshes and
+  point clouds are rebuilt from them deterministically (no mesh files are stored);
+- `synthetic_shadowhand.pt`: DGA's layout (`info`, `metadata` with `rotations`,
+  `joint_positions`, `translations`, `object_name`, `scale`), each entry also holding the
+  simulation verdict (`suc6`, `suc1`, `directions`, `displacement_m`, `pen_mm`);
+- `grasp.json`: `_train_split`, `_val_split`, `_test_split`, `_all_split`;
+- `manifest.json`: how it was built (command, seed, code version, counts, yield, time);
+- `shards/{name}.pt`: one finished object each, so an interrupted build resumes.
+
+Building one object: `synthesize` (initialise, optimise, squeeze, geometric filter) in
+rounds until `grasps_per_object` grasps pass the simulation (Suc.6 by default) with
+penetration under `max_pen_mm`, or `max_attempts` hands were optimised.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+import tempfile
+import time
+import zlib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..io.dga import atomic_write_bytes, write_dga_grasps, write_split_json
+
+__all__ = ["BuildConfig", "PRESETS", "plan_objects", "build_dataset", "build_object", "assemble", "GRASP_FILE"]
+
+GRASP_FILE = "synthetic_shadowhand.pt"
+
+
+@dataclass
+class BuildConfig:
+    """Settings of a synthetic dataset build.
+
+    Attributes:
+        objects: number of objects (split train / val / test by `split_fractions`).
+        grasps_per_object: verified grasps wanted per training object.
+        eval_grasps_per_object: verified grasps wanted per val / test object.
+        seed: master seed (object recipes, splits, optimisation).
+        steps: optimiser steps per batch.
+        batch: hands optimised per round.
+        max_attempts: most hands optimised per object before giving up on the target.
+        require: "suc6" (all six directions hold) or "suc1".
+        max_pen_mm: largest accepted penetration, mm.
+        split_fractions: train / val / test fractions of the objects.
+        workers: objects built in parallel (processes).
+        n_surface_points: hand surface points for the optimiser.
+    """
+
+    objects: int = 300
+    grasps_per_object: int = 40
+    eval_grasps_per_object: int = 16
+    seed: int = 0
+    steps: int = 300
+    batch: int = 64
+    max_attempts: int = 512
+    require: str = "suc6"
+    max_pen_mm: float = 5.0
+    split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    workers: int = 2
+    n_surface_points: int = 2048
+
+    def __post_init__(self) -> None:
+        if self.objects < 3:
+            raise ValueError(f"objects must be >= 3 (one per split), got {self.objects}")
+        if self.grasps_per_object < 1 or self.eval_grasps_per_object < 1:
+            raise ValueError("grasps_per_object and eval_grasps_per_object must be >= 1")
+        if self.require not in ("suc6", "suc1"):
+            raise ValueError(f"require must be 'suc6' or 'suc1', got {self.require!r}")
+        if abs(sum(self.split_fractions) - 1.0) > 1e-6:
+            raise ValueError(f"split_fractions must sum to 1, got {self.split_fractions}")
+
+
+PRESETS = {
+    "full": BuildConfig(),
+    # Tests and smoke runs: a handful of objects, few grasps, short optimisation.
+    "mini": BuildConfig(objects=4, grasps_per_object=3, eval_grasps_per_object=2, steps=120, batch=16,
+                        max_attempts=48, split_fractions=(0.5, 0.25, 0.25), workers=1, n_surface_points=1024),
+}
+
+
+def plan_objects(config: BuildConfig) -> dict[str, dict]:
+    """The object recipes and their splits, reproducible from the config.
+
+    Families are interleaved (every family in every split), seeds drawn per family.
+    """
+    from ..objects.shapes import SHAPE_FAMILIES
+
+    rng = np.random.default_rng(config.seed)
+    names = []
+    per_family: dict[str, int] = {}
+    for i in range(config.objects):
+        family = SHAPE_FAMILIES[i % len(SHAPE_FAMILIES)]
+        k = per_family.get(family, 0)
+        per_family[family] = k + 1
+        names.append((f"{family}_{k:03d}", family, int(config.seed * 100_003 + k)))
+    order = rng.permutation(len(names))
+    n_train = max(1, int(round(config.split_fractions[0] * len(names))))
+    n_val = max(1, int(round(config.split_fractions[1] * len(names))))
+    splits = {}
+    for rank, j in enumerate(order):
+        splits[j] = "train" if rank < n_train else ("val" if rank < n_train + n_val else "test")
+    return {name: {"family": family, "seed": seed, "scale": 1.0, "split": splits[j]}
+            for j, (name, family, seed) in enumerate(names)}
+
+
+def _code_version() -> str:
+    from .. import __version__
+
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    return f"{__version__}+{rev}" if rev else __version__
+
+
+def build_object(name: str, recipe: dict, config: BuildConfig, progress: bool = False) -> dict:
+    """Synthesise and verify the grasps of one object.
+
+    Returns:
+        {"name", "states" (M, 33), "sim" (M dicts), "stats": {...}}.
+    """
+    from ..hand import ShadowHand
+    from ..io.grasps import save_grasps
+    from ..objects.shapes import make_object
+    from ..sim import evaluate
+    from .synthesize import synthesize
+
+    start = time.perf_counter()
+    target = config.grasps_per_object if recipe["split"] == "train" else config.eval_grasps_per_object
+    hand = ShadowHand(n_surface_points=config.n_surface_points)
+    obj = make_object(recipe["family"], recipe["seed"])
+    # crc32, not hash(): str hashes change between processes.
+    gen = torch.Generator().manual_seed(config.seed * 7_919 + recipe["seed"] * 31 + zlib.crc32(name.encode()))
+    kept_states, kept_sim = [], []
+    attempts = geometric = simulated = 0
+    entry = {"name": name, "recipe": {"family": recipe["family"], "seed": recipe["seed"]}, "scale": recipe["scale"]}
+
+    while len(kept_states) < target and attempts < config.max_attempts:
+        batch = min(config.batch, config.max_attempts - attempts)
+        res = synthesize(hand, obj, batch, gen, rounds=1, steps=config.steps, progress=progress)
+        attempts += res.attempts
+        geometric += int(res.states.shape[0])
+        if res.states.shape[0] == 0:
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            path = save_grasps(Path(tmp) / "candidates.pt", res.states, torch.zeros(len(res.states), dtype=torch.long),
+                               [entry])
+            metrics = evaluate(path, workers=1, per_grasp=True, progress=False)
+        simulated += len(metrics["per_grasp"])
+        for state, row in zip(res.states, metrics["per_grasp"]):
+            ok = bool(row.get(config.require)) and (row.get("pen_mm") is not None and row["pen_mm"] < config.max_pen_mm)
+            if ok and len(kept_states) < target:
+                kept_states.append(state)
+                kept_sim.append({k: row.get(k) for k in ("suc6", "suc1", "directions", "displacement_m", "pen_mm")})
+    states = torch.stack(kept_states) if kept_states else torch.zeros(0, 33)
+    return {"name": name, "states": states, "sim": kept_sim,
+            "stats": {"target": target, "verified": len(kept_states), "optimised": attempts,
+                      "geometric_accepted": geometric, "simulated": simulated,
+                      "seconds": time.perf_counter() - start}}
+
+
+def _shard_path(out: Path, name: str) -> Path:
+    return out / "shards" / f"{name}.pt"
+
+
+def _build_one(args: tuple[str, dict, dict, str]) -> str:
+    name, recipe, config_dict, out = args
+    torch.set_num_threads(1)  # one object per process: processes, not threads, use the cores
+    config = BuildConfig(**{**config_dict, "split_fractions": tuple(config_dict["split_fractions"])})
+    result = build_object(name, recipe, config)
+    buffer = io.BytesIO()
+    torch.save(result, buffer)
+    atomic_write_bytes(_shard_path(Path(out), name), buffer.getvalue())
+    return name
+
+
+def build_dataset(out: str | Path, config: BuildConfig, progress: bool = True, command: str | None = None) -> dict:
+    """Build (or resume building) a dataset into `out`; returns the manifest.
+
+    Objects whose shard exists are skipped; each shard is written atomically, so an
+    interrupted build continues where it stopped and never leaves half a file.
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    recipes = plan_objects(config)
+    plan_path = out / "objects.json"
+    if plan_path.is_file():
+        existing = json.loads(plan_path.read_text())
+        if existing != recipes:
+            raise ValueError(f"{plan_path}: this folder holds a build with other settings (objects/seed); "
+                             f"use another --out or delete the folder")
+    else:
+        atomic_write_bytes(plan_path, (json.dumps(recipes, indent=1) + "\n").encode())
+    pending = [n for n in recipes if not _shard_path(out, n).is_file()]
+    start = time.perf_counter()
+    cfg = asdict(config)
+    tasks = [(n, recipes[n], cfg, str(out)) for n in pending]
+    bar = tqdm(total=len(recipes), initial=len(recipes) - len(pending), desc="objects", unit="obj", disable=not progress)
+    if config.workers <= 1 or len(tasks) <= 1:
+        for task in tasks:
+            _build_one(task)
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(config.workers) as pool:
+            for _ in pool.imap_unordered(_build_one, tasks):
+                bar.update(1)
+    bar.close()
+    return assemble(out, config, build_seconds=time.perf_counter() - start, command=command)
+
+
+def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command: str | None = None) -> dict:
+    """Join the shards into the DGA-layout grasp file, the split file and the manifest."""
+    recipes = json.loads((out / "objects.json").read_text())
+    states, names, extras, stats = [], [], [], {}
+    for name, recipe in recipes.items():
+        shard = torch.load(_shard_path(out, name), map_location="cpu", weights_only=False)
+        stats[name] = shard["stats"]
+        for state, sim in zip(shard["states"], shard["sim"]):
+            states.append(state)
+            names.append(name)
+            extras.append(sim)
+    splits = {s: [n for n, r in recipes.items() if r["split"] == s] for s in ("train", "val", "test")}
+    all_states = torch.stack(states) if states else torch.zeros(0, 33)
+    from ..hand.model import _cached_gymnasium_description
+
+    hand = _cached_gymnasium_description().record()
+    write_dga_grasps(out / GRASP_FILE, all_states, names, 1.0,
+                     info={"dataset": "effgrasp-synthetic", "hand": hand, "frame": "canonical object frame"},
+                     extra_fields=extras)
+    write_split_json(out / "grasp.json", splits)
+    optimised = sum(s["optimised"] for s in stats.values())
+    verified = sum(s["verified"] for s in stats.values())
+    per_family: dict[str, dict] = {}
+    for name, s in stats.items():
+        fam = per_family.setdefault(recipes[name]["family"], {"objects": 0, "verified": 0, "optimised": 0})
+        fam["objects"] += 1
+        fam["verified"] += s["verified"]
+        fam["optimised"] += s["optimised"]
+    short = sorted(n for n, s in stats.items() if s["verified"] < s["target"])
+    manifest = {
+        "format": "effgrasp.synthetic/1",
+        "command": command or " ".join(sys.argv),
+        "config": asdict(config),
+        "code_version": _code_version(),
+        "hand": hand,
+        "counts": {"objects": len(recipes), **{s: len(v) for s, v in splits.items()}, "grasps": len(names),
+                   "grasps_per_split": {s: sum(stats[n]["verified"] for n in v) for s, v in splits.items()}},
+        "yield": {"optimised": optimised, "verified": verified, "verified_per_optimised": verified / max(1, optimised),
+                  "geometric_accepted": sum(s["geometric_accepted"] for s in stats.values()),
+                  "simulated": sum(s["simulated"] for s in stats.values())},
+        "per_family": per_family,
+        "objects_below_target": short,
+        "build_seconds_this_run": build_seconds,
+        "object_seconds_total": sum(s["seconds"] for s in stats.values()),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    atomic_write_bytes(out / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
+    return manifest
+
+
+def target_grasps(config: BuildConfig) -> int:
+    """Grasps a complete build would hold."""
+    n_train = max(1, int(round(config.split_fractions[0] * config.objects)))
+    return n_train * config.grasps_per_object + (config.objects - n_train) * config.eval_grasps_per_object
+
+
