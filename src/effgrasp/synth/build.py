@@ -33,7 +33,7 @@ import torch
 
 from ..io.dga import atomic_write_bytes, write_dga_grasps, write_split_json
 
-__all__ = ["BuildConfig", "PRESETS", "plan_objects", "build_dataset", "build_object", "assemble", "GRASP_FILE"]
+__all__ = ["GRASP_FILE", "PRESETS", "BuildConfig", "assemble", "build_dataset", "build_object", "plan_objects", "target_grasps"]
 
 GRASP_FILE = "synthetic_shadowhand.pt"
 
@@ -84,8 +84,8 @@ class BuildConfig:
 PRESETS = {
     "full": BuildConfig(),
     # Tests and smoke runs: a handful of objects, few grasps, short optimisation.
-    "mini": BuildConfig(objects=4, grasps_per_object=3, eval_grasps_per_object=2, steps=120, batch=16,
-                        max_attempts=48, split_fractions=(0.5, 0.25, 0.25), workers=1, n_surface_points=1024),
+    "mini": BuildConfig(objects=4, grasps_per_object=3, eval_grasps_per_object=2, steps=200, batch=8,
+                        max_attempts=32, split_fractions=(0.5, 0.25, 0.25), workers=1, n_surface_points=1024),
 }
 
 
@@ -119,7 +119,7 @@ def _code_version() -> str:
 
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).resolve().parent).stdout.strip()
+                             cwd=Path(__file__).resolve().parent, check=False).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         rev = ""
     return f"{__version__}+{rev}" if rev else __version__
@@ -148,7 +148,10 @@ def build_object(name: str, recipe: dict, config: BuildConfig, progress: bool = 
     entry = {"name": name, "recipe": {"family": recipe["family"], "seed": recipe["seed"]}, "scale": recipe["scale"]}
 
     while len(kept_states) < target and attempts < config.max_attempts:
-        batch = min(config.batch, config.max_attempts - attempts)
+        # Size the round for the shortfall at the ~60 % yield measured (docs/synth.md), so
+        # val/test objects with small targets do not optimise a full training batch.
+        want = int(np.ceil((target - len(kept_states)) / 0.6)) + 2
+        batch = max(1, min(config.batch, want, config.max_attempts - attempts))
         res = synthesize(hand, obj, batch, gen, rounds=1, steps=config.steps, progress=progress)
         attempts += res.attempts
         geometric += int(res.states.shape[0])
