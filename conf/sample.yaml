@@ -9,6 +9,7 @@ defaults:
   - guidance: eff
   - energy: eff
   - hydra: default
+  - study: null
   - optional local: default
 
 task_name: sample

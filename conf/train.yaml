@@ -24,5 +24,7 @@ tags: [dev]
 seed: 0
 # Path of a checkpoint to resume from, or "last" for the newest last.ckpt of this task.
 ckpt_path: null
+# A checkpoint whose weights start a new run (fine-tuning); ignored when resuming.
+init_from: null
 train: true
 test: false

@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
         synth.add_argument(f"--{name}", type=kind, default=None, help="override the preset's value")
     synth.add_argument("--require", choices=("suc6", "suc1"), default=None)
     synth.add_argument("--no-progress", action="store_true")
+    synth.add_argument("--assemble-only", action="store_true",
+                       help="write the dataset files from the shards built so far (a partial build), build nothing")
     inspect = sub.add_parser("inspect", help="counts, splits, yield and a per-family table")
     inspect.add_argument("dir")
     inspect.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic")
@@ -136,7 +138,12 @@ def main(argv: list[str] | None = None) -> int:
                 "require": args.require}.items() if v is not None}
             config = dataclasses.replace(PRESETS[args.preset], **overrides)
             command = "effgrasp-data " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
-            manifest = build_dataset(args.out, config, progress=not args.no_progress, command=command)
+            if args.assemble_only:
+                from effgrasp.synth.build import assemble
+
+                manifest = assemble(Path(args.out), config, command=command)
+            else:
+                manifest = build_dataset(args.out, config, progress=not args.no_progress, command=command)
             print(json.dumps({k: manifest[k] for k in ("counts", "yield", "build_seconds_this_run")}, indent=1))
         elif args.command == "inspect":
             _print_inspect(inspect_dataset(args.dir, args.dataset))

@@ -63,6 +63,30 @@ def resolve_checkpoint(cfg: DictConfig, model) -> str | None:
     return str(path)
 
 
+def initialise_from(cfg: DictConfig, model) -> str | None:
+    """`init_from`: copy a compatible checkpoint's weights into the model (fine-tuning).
+
+    Unlike `ckpt_path` (resume: epoch, optimiser and schedule continue), this starts a new
+    run from those weights. A missing `init_from` file is an error, as is another model
+    kind or network.
+    """
+    source = cfg.get("init_from")
+    if not source:
+        return None
+    path = Path(str(source)).expanduser()
+    if not path.is_absolute():
+        path = Path(cfg.paths.root_dir) / path
+    resolve_checkpoint(OmegaConf.create({"ckpt_path": str(path), "paths": cfg.paths, "task_name": cfg.task_name}),
+                       model)
+    state = torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
+    weights = {k: v for k, v in state.items() if k.startswith(("net.", "ema."))}
+    missing, unexpected = model.load_state_dict(weights, strict=False)
+    missing = [k for k in missing if k.startswith("net.")]
+    if missing:
+        raise UserError(f"init_from={path}: the checkpoint lacks {len(missing)} network tensors (e.g. {missing[0]})")
+    return str(path)
+
+
 def _callbacks(cfg: DictConfig) -> list:
     out = []
     for name, conf in (cfg.get("callbacks") or {}).items():
@@ -89,6 +113,7 @@ def train(cfg: DictConfig) -> dict:
         datamodule.check_files()
         model = hydra.utils.instantiate(cfg.model)
         ckpt_path = resolve_checkpoint(cfg, model)
+        init_path = None if ckpt_path else initialise_from(cfg, model)
         callbacks, loggers = _callbacks(cfg), _loggers(cfg)
         trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     except Exception as exc:  # config and data problems: one clear line, not a traceback
@@ -109,6 +134,8 @@ def train(cfg: DictConfig) -> dict:
         "global_step": int(trainer.global_step),
         "seconds": time.perf_counter() - start,
         "run_dir": str(out_dir),
+        "resumed_from": ckpt_path,
+        "initialised_from": init_path,
         "last_checkpoint": str(Path(ckpt_cb.dirpath) / "last.ckpt") if ckpt_cb and ckpt_cb.dirpath else None,
         "best_checkpoint": (ckpt_cb.best_model_path or None) if ckpt_cb else None,
         "tensorboard": str(out_dir / "tensorboard") if (out_dir / "tensorboard").exists() else None,

@@ -232,13 +232,15 @@ def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command
     recipes = json.loads((out / "objects.json").read_text())
     states, names, extras, stats = [], [], [], {}
     for name, recipe in recipes.items():
+        if not _shard_path(out, name).is_file():
+            continue  # not built yet: a partial build assembles what it has
         shard = torch.load(_shard_path(out, name), map_location="cpu", weights_only=False)
         stats[name] = shard["stats"]
         for state, sim in zip(shard["states"], shard["sim"]):
             states.append(state)
             names.append(name)
             extras.append(sim)
-    splits = {s: [n for n, r in recipes.items() if r["split"] == s] for s in ("train", "val", "test")}
+    splits = {s: [n for n, r in recipes.items() if r["split"] == s and n in stats] for s in ("train", "val", "test")}
     all_states = torch.stack(states) if states else torch.zeros(0, 33)
     from ..hand.model import _cached_gymnasium_description
 
@@ -258,11 +260,14 @@ def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command
     short = sorted(n for n, s in stats.items() if s["verified"] < s["target"])
     manifest = {
         "format": "effgrasp.synthetic/1",
+        "complete": len(stats) == len(recipes),
+        "objects_built": len(stats),
+        "objects_planned": len(recipes),
         "command": command or " ".join(sys.argv),
         "config": asdict(config),
         "code_version": _code_version(),
         "hand": hand,
-        "counts": {"objects": len(recipes), **{s: len(v) for s, v in splits.items()}, "grasps": len(names),
+        "counts": {"objects": len(stats), **{s: len(v) for s, v in splits.items()}, "grasps": len(names),
                    "grasps_per_split": {s: sum(stats[n]["verified"] for n in v) for s, v in splits.items()}},
         "yield": {"optimised": optimised, "verified": verified, "verified_per_optimised": verified / max(1, optimised),
                   "geometric_accepted": sum(s["geometric_accepted"] for s in stats.values()),

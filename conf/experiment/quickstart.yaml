@@ -1,0 +1,27 @@
+# @package _global_
+# `make quickstart`: a short CPU fine-tune of the shipped small model on the synthetic
+# dataset, with one vanilla-vs-guided sampling + simulation + rerun evaluation at the end.
+defaults:
+  - override /data: synthetic
+  - override /model: eff_fm
+  - override /model/net: small
+  - override /trainer: cpu
+task_name: quickstart
+tags: [quickstart]
+init_from: checkpoints/synthetic_small.ckpt   # fine-tune from the shipped weights (null: from scratch)
+data:
+  batch_size: 128
+  num_points: 512
+trainer:
+  max_epochs: 2
+  check_val_every_n_epoch: 1
+sampler:
+  nfe: 20
+callbacks:
+  guided_sampling:
+    every_n_epochs: 2
+    split: test
+    max_objects: 8
+    grasps_per_object: 4
+  rerun_trajectory:
+    n_grasps: 4

@@ -1,0 +1,30 @@
+# @package _global_
+# The paper's setting on realdex: the DGA-sized U-Net (model/net=paper), Adam 1e-4,
+# batch 128, 100 Euler steps, EFF guidance s = 30, tau = 0.05, weights 0.4 (GPU).
+#   effgrasp-train experiment=realdex_paper data.root=/path/to/realdex trainer=gpu
+defaults:
+  - override /data: realdex
+  - override /model: eff_fm
+  - override /model/net: paper
+  - override /trainer: gpu
+  - override /guidance: eff
+  - override /energy: eff
+task_name: realdex_paper
+tags: [realdex, paper]
+data:
+  batch_size: 128
+  num_points: 2048
+sampler:
+  nfe: 100
+trainer:
+  max_epochs: 1000
+  check_val_every_n_epoch: 10
+callbacks:
+  guided_sampling:
+    every_n_epochs: 50
+    max_objects: 10
+    grasps_per_object: 32
+    hand_urdf: ${oc.env:EFFGRASP_DGA_HAND_URDF,null}
+  model_checkpoint:
+    monitor: val/suc6
+    mode: max

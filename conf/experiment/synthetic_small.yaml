@@ -1,0 +1,27 @@
+# @package _global_
+# The shipped checkpoint checkpoints/synthetic_small.ckpt: the small flow-matching model
+# on the embedded synthetic dataset, CPU. Command:
+#   effgrasp-train experiment=synthetic_small
+defaults:
+  - override /data: synthetic
+  - override /model: eff_fm
+  - override /model/net: small
+  - override /trainer: cpu
+task_name: synthetic_small
+tags: [synthetic, small]
+data:
+  batch_size: 128
+  num_points: 512
+model:
+  ema_decay: 0.999
+trainer:
+  max_epochs: 60
+  check_val_every_n_epoch: 5
+callbacks:
+  guided_sampling:
+    every_n_epochs: 20
+    max_objects: 4
+    grasps_per_object: 8
+    nfe: 20
+  model_checkpoint:
+    every_n_epochs: 5
