@@ -21,8 +21,8 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)  ## create .venv and install effgrasp editable with its dev extra (fast when done)
 
-quickstart: setup  ## train, sample (vanilla and guided) and evaluate on the embedded synthetic dataset
-	@echo "make quickstart: coming with the framework issue (train + sample + evaluate on the embedded dataset)."
+quickstart: setup  ## fine-tune on the embedded synthetic dataset, sample vanilla + guided, simulate, print the table
+	$(VENV)/bin/effgrasp-train experiment=quickstart
 
 test: setup  ## fast test suite (no `slow` tests), under 10 minutes on 2 cores
 	$(PY) -m pytest -m "not slow and not gpu" -q $(PYTEST_ARGS)

@@ -12,19 +12,34 @@ import ast
 import sys
 from collections.abc import Sequence
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of effgrasp-eval."""
     parser = argparse.ArgumentParser(
-        prog="effgrasp-eval", description="Simulate grasps in pybullet: Suc.6, Suc.1, Pen (mm), Div."
+        prog="effgrasp-eval",
+        description="Simulate grasps in pybullet: Suc.6, Suc.1, Pen (mm), Div.",
     )
-    parser.add_argument("grasps", help="grasp file written by effgrasp.io.save_grasps (effgrasp.grasps/1)")
+    parser.add_argument(
+        "grasps",
+        help="grasp file written by effgrasp.io.save_grasps (effgrasp.grasps/1)",
+    )
     parser.add_argument("--out", required=True, help="metrics JSON to write")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the Pen surface sampling")
-    parser.add_argument("--per-grasp", action="store_true", help="add a per_grasp list (file order) to the JSON")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes (default: all cores)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the Pen surface sampling"
+    )
+    parser.add_argument(
+        "--per-grasp",
+        action="store_true",
+        help="add a per_grasp list (file order) to the JSON",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
         "--set",

@@ -139,6 +139,7 @@ def train(cfg: DictConfig) -> dict:
         "last_checkpoint": str(Path(ckpt_cb.dirpath) / "last.ckpt") if ckpt_cb and ckpt_cb.dirpath else None,
         "best_checkpoint": (ckpt_cb.best_model_path or None) if ckpt_cb else None,
         "tensorboard": str(out_dir / "tensorboard") if (out_dir / "tensorboard").exists() else None,
+        "rerun": " ".join(str(p) for p in sorted((out_dir / "rerun").glob("*.rrd"))) or None,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -146,12 +147,34 @@ def train(cfg: DictConfig) -> dict:
     return summary
 
 
+def _variant_table(metrics: dict) -> list[str]:
+    """Vanilla vs guided sampling results of the last evaluation, as table lines."""
+    variants = sorted({k.split("/")[1] for k in metrics if k.count("/") == 2 and k.startswith("val/")
+                       and k.endswith(("/suc6", "/ms_per_grasp"))}, key=lambda v: (v != "vanilla", v))
+    if not variants:
+        return []
+    cols = [("suc6", "Suc.6 %", "{:8.1f}"), ("suc1", "Suc.1 %", "{:8.1f}"), ("pen_mm", "Pen mm", "{:8.2f}"),
+            ("div", "Div rad", "{:8.3f}"), ("ms_per_grasp", "ms/grasp", "{:9.1f}"), ("total", "energy", "{:8.3f}")]
+    lines = ["  " + f"{'sampling':<10}" + "".join(f"{h:>9}" for _, h, _ in cols)]
+    for v in variants:
+        cells = []
+        for key, _, fmt in cols:
+            value = metrics.get(f"val/{v}/{key}")
+            cells.append(f"{'-':>9}" if value is None else fmt.format(value).rjust(9))
+        lines.append("  " + f"{v:<10}" + "".join(cells))
+    return lines
+
+
 def _print_summary(summary: dict) -> None:
     print(f"\n== effgrasp-train: {summary['task']} — {summary['epochs']} epochs, {summary['global_step']} steps, "
           f"{summary['seconds']:.0f} s")
+    table = _variant_table(summary["metrics"])
+    if table:
+        print("\n".join(table))
     for key, value in sorted(summary["metrics"].items()):
-        print(f"  {key:<28} {value:10.4f}")
-    for key in ("run_dir", "last_checkpoint", "best_checkpoint", "tensorboard"):
+        if not table or key.count("/") < 2:
+            print(f"  {key:<28} {value:10.4f}")
+    for key in ("run_dir", "last_checkpoint", "best_checkpoint", "tensorboard", "rerun"):
         if summary.get(key):
             print(f"  {key:<28} {summary[key]}")
 

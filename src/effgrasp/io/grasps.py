@@ -1,0 +1,259 @@
+"""Grasp files: what the sampler writes and the evaluator reads.
+
+A grasp file is a `torch.save`d dict (format "effgrasp.grasps/1"):
+
+- ``format``: "effgrasp.grasps/1"
+- ``states``: (N, 33) float32, de-normalised, object frame (DESIGN.md state layout)
+- ``object_index``: (N,) int64 into ``objects``
+- ``objects``: list of dicts, each ``{"name", "mesh_path", "scale"}`` or, for procedural
+  shapes, ``{"name", "recipe": {"family", "seed"}, "scale"}``
+- ``hand``: the hand description, e.g. ``{"name": "shadowhand_gymnasium_robotics",
+  "mjcf": "<path>"}``
+- ``meta``: sampler settings and anything else (JSON-like values)
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = [
+    "FORMAT",
+    "STATE_DIM",
+    "default_hand",
+    "load_grasps",
+    "load_object",
+    "save_grasps",
+    "validate_grasps",
+]
+
+FORMAT = "effgrasp.grasps/1"
+STATE_DIM = 33
+
+
+def default_hand() -> dict:
+    """Description of the default hand (gymnasium-robotics ShadowHand)."""
+    try:
+        from effgrasp.hand.assets import shadowhand_mjcf_path
+
+        mjcf = str(shadowhand_mjcf_path())
+    except FileNotFoundError:
+        mjcf = None
+    return {"name": "shadowhand_gymnasium_robotics", "mjcf": mjcf}
+
+
+def _object_entry(obj: Any, i: int) -> dict:
+    if isinstance(obj, dict):
+        entry = dict(obj)
+    elif hasattr(obj, "name") and hasattr(obj, "mesh"):  # an ObjectModel
+        recipe = getattr(obj.mesh, "metadata", {}).get("effgrasp_shape")
+        entry = {"name": obj.name, "scale": float(getattr(obj, "scale", 1.0))}
+        if getattr(obj, "mesh_path", None):
+            entry["mesh_path"] = str(obj.mesh_path)
+        elif recipe:
+            entry["recipe"] = {"family": recipe["family"], "seed": int(recipe["seed"])}
+        else:
+            raise ValueError(
+                f"objects[{i}] ({obj.name}): an in-memory mesh with neither mesh_path nor a procedural recipe "
+                "cannot be written to a grasp file; save the mesh and pass {'name', 'mesh_path', 'scale'}"
+            )
+    else:
+        raise ValueError(
+            f"objects[{i}]: expected a dict or an ObjectModel, got {type(obj).__name__}"
+        )
+    entry.setdefault("scale", 1.0)
+    entry.setdefault("mesh_path", None)
+    return entry
+
+
+def save_grasps(
+    path: str | os.PathLike[str],
+    states: torch.Tensor | np.ndarray,
+    object_index: torch.Tensor | np.ndarray | Sequence[int],
+    objects: Sequence[Any],
+    hand: dict | None = None,
+    **meta: Any,
+) -> Path:
+    """Write a grasp file atomically (temporary file + os.replace).
+
+    Args:
+        path: destination (conventionally `.pt`).
+        states: (N, 33) de-normalised states.
+        object_index: (N,) index into `objects` of each grasp's object.
+        objects: object entries (dicts as in the module docstring) or ObjectModels.
+        hand: hand description (default: `default_hand()`).
+        **meta: sampler settings etc., stored under `meta`.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: naming the field, as `validate_grasps`.
+    """
+    path = Path(path)
+    data = {
+        "format": FORMAT,
+        "states": torch.as_tensor(
+            np.asarray(states, dtype=np.float32)
+            if not torch.is_tensor(states)
+            else states
+        )
+        .detach()
+        .to("cpu", torch.float32)
+        .contiguous(),
+        "object_index": torch.as_tensor(
+            np.asarray(object_index, dtype=np.int64)
+            if not torch.is_tensor(object_index)
+            else object_index
+        )
+        .detach()
+        .to("cpu", torch.int64)
+        .contiguous(),
+        "objects": [_object_entry(o, i) for i, o in enumerate(objects)],
+        "hand": dict(hand) if hand is not None else default_hand(),
+        "meta": dict(meta),
+    }
+    validate_grasps(data, str(path))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(data, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def validate_grasps(data: Any, source: str = "<grasps>") -> dict:
+    """Check a loaded grasp dict; raise ValueError naming `source` and the field.
+
+    Returns:
+        `data` itself.
+    """
+    if not isinstance(data, dict):  # one error type for every bad file, as documented
+        msg = f"{source}: a grasp file holds a dict, got {type(data).__name__}"
+        raise ValueError(msg)  # noqa: TRY004
+    fmt = data.get("format")
+    if fmt != FORMAT:
+        raise ValueError(f"{source}: field 'format' is {fmt!r}, expected {FORMAT!r}")
+    for key in ("states", "object_index", "objects"):
+        if key not in data:
+            raise ValueError(f"{source}: missing field {key!r}")
+    states, index, objects = data["states"], data["object_index"], data["objects"]
+    if not torch.is_tensor(states) or states.dim() != 2 or states.shape[1] != STATE_DIM:
+        shape = (
+            tuple(states.shape) if torch.is_tensor(states) else type(states).__name__
+        )
+        raise ValueError(
+            f"{source}: field 'states' must be a (N, {STATE_DIM}) tensor, got {shape}"
+        )
+    if not states.is_floating_point():
+        raise ValueError(
+            f"{source}: field 'states' must be floating point, got {states.dtype}"
+        )
+    bad = ~torch.isfinite(states).all(dim=1)
+    if bad.any():
+        rows = torch.nonzero(bad).flatten()[:5].tolist()
+        raise ValueError(
+            f"{source}: field 'states' has NaN/inf in {int(bad.sum())} rows (first: {rows})"
+        )
+    if (
+        not torch.is_tensor(index)
+        or index.dim() != 1
+        or index.shape[0] != states.shape[0]
+    ):
+        shape = tuple(index.shape) if torch.is_tensor(index) else type(index).__name__
+        raise ValueError(
+            f"{source}: field 'object_index' must be a ({states.shape[0]},) tensor, got {shape}"
+        )
+    if index.dtype not in (torch.int64, torch.int32):
+        raise ValueError(
+            f"{source}: field 'object_index' must be int64, got {index.dtype}"
+        )
+    if not isinstance(objects, (list, tuple)) or not objects:
+        raise ValueError(
+            f"{source}: field 'objects' must be a non-empty list of object entries"
+        )
+    if index.numel() and (int(index.min()) < 0 or int(index.max()) >= len(objects)):
+        raise ValueError(
+            f"{source}: field 'object_index' has values in [{int(index.min())}, {int(index.max())}], "
+            f"outside [0, {len(objects) - 1}] (there are {len(objects)} objects)"
+        )
+    for i, entry in enumerate(objects):
+        if not isinstance(entry, dict) or "name" not in entry:
+            raise ValueError(f"{source}: objects[{i}] must be a dict with a 'name'")
+        recipe = entry.get("recipe")
+        if not entry.get("mesh_path") and not recipe:
+            raise ValueError(
+                f"{source}: objects[{i}] ({entry['name']}) has neither 'mesh_path' nor 'recipe'"
+            )
+        if recipe and (
+            not isinstance(recipe, dict)
+            or "family" not in recipe
+            or "seed" not in recipe
+        ):
+            raise ValueError(
+                f"{source}: objects[{i}].recipe must be {{'family', 'seed'}}, got {recipe!r}"
+            )
+        scale = entry.get("scale", 1.0)
+        if not isinstance(scale, (int, float)) or not scale > 0:
+            raise ValueError(
+                f"{source}: objects[{i}].scale must be a positive number, got {scale!r}"
+            )
+    return data
+
+
+def load_grasps(path: str | os.PathLike[str]) -> dict:
+    """Read and validate a grasp file.
+
+    Returns:
+        The dict described in the module docstring (`hand` and `meta` filled in if absent).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a grasp file, or a field is malformed (the message names both).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"grasp file {path} does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # pickle errors, truncated files, non-torch files
+        raise ValueError(
+            f"{path}: not a readable torch grasp file ({type(exc).__name__}: {exc})"
+        ) from exc
+    validate_grasps(data, str(path))
+    data.setdefault("hand", default_hand())
+    data.setdefault("meta", {})
+    data["object_index"] = data["object_index"].to(torch.int64)
+    return data
+
+
+def load_object(entry: dict, **kwargs: Any):
+    """Build the ObjectModel of a grasp file's object entry.
+
+    Args:
+        entry: `{"name", "mesh_path", "scale"}` or `{"name", "recipe": {"family", "seed"}, "scale"}`.
+        **kwargs: passed to ObjectModel (e.g. `n_points`, `seed`, `cache_dir`).
+
+    Returns:
+        `effgrasp.objects.ObjectModel`.
+    """
+    from effgrasp.objects import ObjectModel, make_shape
+
+    scale = float(entry.get("scale", 1.0))
+    if entry.get("mesh_path"):
+        return ObjectModel.from_file(
+            entry["mesh_path"], scale=scale, name=entry["name"], **kwargs
+        )
+    recipe = entry["recipe"]
+    mesh = make_shape(recipe["family"], int(recipe["seed"]))
+    return ObjectModel.from_trimesh(mesh, name=entry["name"], scale=scale, **kwargs)

@@ -1,0 +1,140 @@
+"""Convex decomposition of object meshes for pybullet, cached on disk per mesh hash.
+
+pybullet turns a dynamic body's mesh collision shape into its convex hull (concave
+triangle meshes are for static bodies only), so a mug would hold a finger inside its
+handle's hole. Non-convex objects are split into convex parts: CoACD when installed
+(`pip install coacd`, the default; ~0.1-6 s per household mesh with the fast settings
+below), else pybullet's V-HACD. Convex meshes (volume within 1 % of the hull's) skip
+the decomposition. The parts go into one OBJ with an `o` group per part, which pybullet
+loads as a compound of convex hulls.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from effgrasp.sim.urdf import cache_dir
+
+__all__ = ["CONVEX_RATIO", "convex_parts", "convex_parts_file", "mesh_digest"]
+
+#: A mesh whose volume is at least this fraction of its hull's is treated as convex.
+CONVEX_RATIO = 0.99
+_METHOD_VERSION = "1"
+
+
+def mesh_digest(mesh: trimesh.Trimesh) -> str:
+    """Hash of a mesh's vertices and faces (float64 / int64 bytes), 16 hex digits."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _decompose(
+    mesh: trimesh.Trimesh, seed: int = 0
+) -> tuple[list[tuple[np.ndarray, np.ndarray]], str]:
+    hull = mesh.convex_hull
+    if mesh.is_volume and mesh.volume >= CONVEX_RATIO * hull.volume:
+        return [(np.asarray(hull.vertices), np.asarray(hull.faces))], "hull"
+    try:
+        import coacd
+    except ImportError:
+        coacd = None
+    if coacd is not None:
+        coacd.set_log_level("error")
+        # Fast settings: no manifold pre-processing (object meshes are watertight
+        # already) and a shallow tree search; concavity threshold 0.05 of the size.
+        parts = coacd.run_coacd(
+            coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
+            threshold=0.05,
+            max_convex_hull=16,
+            preprocess_mode="off",
+            mcts_iterations=50,
+            mcts_max_depth=2,
+            resolution=1000,
+            seed=seed,
+        )
+        out = []
+        for verts, faces in parts:
+            h = trimesh.Trimesh(verts, faces, process=False).convex_hull
+            out.append((np.asarray(h.vertices), np.asarray(h.faces)))
+        return out, "coacd"
+    return _vhacd(mesh), "vhacd"
+
+
+def _vhacd(mesh: trimesh.Trimesh) -> list[tuple[np.ndarray, np.ndarray]]:
+    from effgrasp.sim.world import quiet_stdout
+
+    with tempfile.TemporaryDirectory() as tmp, quiet_stdout():  # V-HACD logs to stdout
+        import pybullet
+
+        src, dst, log = (os.path.join(tmp, n) for n in ("in.obj", "out.obj", "log.txt"))
+        mesh.export(src)
+        client = pybullet.connect(pybullet.DIRECT)
+        try:
+            pybullet.vhacd(src, dst, log, resolution=100000, physicsClientId=client)
+        finally:
+            pybullet.disconnect(client)
+        scene = trimesh.load(dst, force="scene", process=False)
+        out = []
+        for geom in scene.geometry.values():
+            h = geom.convex_hull
+            out.append((np.asarray(h.vertices), np.asarray(h.faces)))
+        return out
+
+
+def _write_parts(path: Path, parts: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    lines, offset = [], 1
+    for i, (verts, faces) in enumerate(parts):
+        lines.append(f"o part{i}")
+        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in verts]
+        lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in faces]
+        offset += len(verts)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def convex_parts_file(
+    mesh: trimesh.Trimesh, cache: Path | None = None
+) -> tuple[Path, str]:
+    """Path of an OBJ holding `mesh`'s convex parts, computing it on a cache miss.
+
+    Args:
+        mesh: watertight object mesh, metres, object frame.
+        cache: cache root (default: `effgrasp.sim.urdf.cache_dir()`).
+
+    Returns:
+        (path, method): the OBJ and how it was made ("hull", "coacd" or "vhacd"; "cached"
+        when read from the cache).
+    """
+    root = (cache or cache_dir()) / "convex"
+    path = root / f"{mesh_digest(mesh)}_v{_METHOD_VERSION}.obj"
+    if path.is_file():
+        return path, "cached"
+    parts, method = _decompose(mesh)
+    root.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".obj", dir=root)
+    os.close(fd)
+    try:
+        _write_parts(Path(tmp), parts)
+        os.replace(tmp, path)  # atomic: concurrent workers never read half a file
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path, method
+
+
+def convex_parts(
+    mesh: trimesh.Trimesh, cache: Path | None = None
+) -> list[trimesh.Trimesh]:
+    """The convex parts of `mesh` (from the cache when possible), as trimeshes."""
+    path, _ = convex_parts_file(mesh, cache)
+    scene = trimesh.load(
+        path, force="scene", process=False, group_material=False, split_object=True
+    )
+    return [g for g in scene.geometry.values()]

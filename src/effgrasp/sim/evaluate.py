@@ -1,0 +1,336 @@
+"""`evaluate`: a grasp file in, Suc.6 / Suc.1 / Pen / Div out, over worker processes.
+
+Each worker process holds its own pybullet client with the hand loaded once, and keeps
+every object it has seen (ObjectModel + collision shape). Grasps are grouped by object
+and cut into chunks; a grasp's result does not depend on which worker ran it or what it
+ran before (the object body is created afresh per grasp and the hand fully reset), so
+the output is identical for any number of workers. A grasp that throws or blows up is
+a failure with an `error` string, never a crash of the run.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import time
+import traceback
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from effgrasp.sim.protocol import SimProtocol
+
+__all__ = ["GraspEvaluator", "default_workers", "evaluate", "iter_rows", "write_json"]
+
+_WORKER: GraspEvaluator | None = None
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class GraspEvaluator:
+    """The per-process evaluator: one SimWorld, the hand geometry, cached objects.
+
+    Args:
+        protocol: simulation constants.
+        seed: seed of the hand and object surface sampling (Pen).
+    """
+
+    def __init__(self, protocol: SimProtocol, seed: int = 0) -> None:
+        import torch
+
+        from effgrasp.sim.penetration import HandGeometry
+        from effgrasp.sim.world import SimWorld
+
+        torch.set_num_threads(
+            1
+        )  # workers are the parallelism; torch threads would fight them
+        self.protocol = protocol
+        self.seed = int(seed)
+        self.world = SimWorld(protocol)
+        self.geometry = HandGeometry(
+            self.world.link_names, protocol.collision, protocol.n_hand_points, seed
+        )
+        self._objects: dict[str, Any] = {}
+
+    def _object(self, entry: dict):
+        import torch
+
+        from effgrasp.io.grasps import load_object
+        from effgrasp.objects import default_cache_dir
+
+        key = repr(sorted((k, repr(v)) for k, v in entry.items()))
+        if key not in self._objects:
+            obj = load_object(
+                entry,
+                n_points=self.protocol.n_object_points,
+                seed=self.seed,
+                cache_dir=default_cache_dir(),
+            )
+            self.world.register_object(key, obj.mesh)
+            points = obj.points.numpy().astype(np.float64)
+
+            def sdf(p: np.ndarray) -> np.ndarray:
+                with torch.no_grad():
+                    return (
+                        obj.sdf(torch.as_tensor(p, dtype=torch.float32))
+                        .numpy()
+                        .astype(np.float64)
+                    )
+
+            self._objects[key] = (key, points, sdf)
+        return self._objects[key]
+
+    def run(self, entry: dict, state: np.ndarray) -> dict:
+        """Test one grasp; never raises (errors go into the result's `error`)."""
+        pr = self.protocol
+        result: dict[str, Any] = {
+            "suc6": False,
+            "suc1": False,
+            "directions": {d: False for d in pr.directions},
+            "displacement_m": {d: None for d in pr.directions},
+            "settle_displacement_m": None,
+            "pen_mm": float("nan"),
+            "error": None,
+        }
+        try:
+            key, points, sdf = self._object(entry)
+            outcome = self.world.run_grasp(state, key)
+            pen = self.geometry.penetration(outcome.link_frames, points, sdf)
+            result["pen_mm"] = 1000.0 * pen["pen_m"]
+            result["hand_in_object_mm"] = 1000.0 * pen["hand_in_object_m"]
+            result["object_in_hand_mm"] = 1000.0 * pen["object_in_hand_m"]
+            result["settle_displacement_m"] = outcome.settle_displacement
+            result["displacement_m"] = {
+                d: (None if math.isnan(v) else v)
+                for d, v in outcome.displacement.items()
+            }
+            result["directions"] = dict(outcome.passed)
+            result["error"] = outcome.error
+            if outcome.error is None:
+                result["suc6"] = all(outcome.passed.values())
+                result["suc1"] = any(outcome.passed.values())
+        except Exception as exc:  # noqa: BLE001 - a bad mesh, a pybullet failure: this grasp fails, the run goes on
+            result["error"] = f"{type(exc).__name__}: {exc}"
+            result["traceback"] = traceback.format_exc(limit=3)
+        return result
+
+
+def _init_worker(protocol: dict, seed: int) -> None:
+    global _WORKER
+    _WORKER = GraspEvaluator(SimProtocol.from_dict(protocol), seed)
+
+
+def _run_chunk(task: tuple[dict, list[int], np.ndarray]) -> list[tuple[int, dict]]:
+    entry, indices, states = task
+    out = []
+    for i, s in zip(indices, states):
+        start = time.process_time()
+        result = _WORKER.run(entry, s)
+        result["_cpu_s"] = (
+            time.process_time() - start
+        )  # summed into metrics["cpu_seconds"]
+        out.append((i, result))
+    return out
+
+
+def _chunks(
+    states: np.ndarray, index: np.ndarray, objects: list[dict], chunk: int
+) -> list[tuple]:
+    tasks = []
+    for k in np.unique(index):  # grouped by object: a worker reuses the object it built
+        sel = np.flatnonzero(index == k)
+        for start in range(0, len(sel), chunk):
+            part = sel[start : start + chunk]
+            tasks.append((objects[int(k)], part.tolist(), states[part]))
+    return tasks
+
+
+def evaluate(
+    grasps: str | os.PathLike[str] | dict,
+    workers: int | None = None,
+    seed: int = 0,
+    protocol: SimProtocol | dict | None = None,
+    per_grasp: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Simulate every grasp of a grasp file and compute the metrics.
+
+    Args:
+        grasps: a grasp-file path or a dict as returned by `effgrasp.io.load_grasps`.
+        workers: worker processes (default: all cores); 1 runs in this process.
+        seed: seed of the surface sampling used by Pen (the simulation has no randomness).
+        protocol: SimProtocol (or its dict); default DGA's constants.
+        per_grasp: include a `per_grasp` list, file order.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        JSON-serialisable dict: `suc6`, `suc1` (percent), `pen_mm`, `div` (rad),
+        `div_objects`, `n`, `errors`, `objects` (per-object rows), `protocol`, `hand`,
+        `seconds`, `grasps_per_second`, `cpu_seconds`, and `per_grasp` if asked.
+
+    Raises:
+        FileNotFoundError, ValueError: a missing or malformed grasp file (naming the
+            file and field), or states of a hand other than the simulated one.
+
+    Note:
+        Workers are started with the "spawn" method (forking a process that has run
+        torch's OpenMP threads can deadlock), so a script calling this with
+        workers > 1 needs the usual `if __name__ == "__main__":` guard.
+    """
+    from tqdm.auto import tqdm
+
+    from effgrasp.io.grasps import load_grasps, validate_grasps
+    from effgrasp.sim.metrics import aggregate
+    from effgrasp.sim.urdf import hand_urdf
+
+    if isinstance(grasps, (str, os.PathLike)):
+        source = str(grasps)
+        data = load_grasps(grasps)
+    else:
+        source = "<in-memory grasps>"
+        data = validate_grasps(grasps, source)
+    _check_hand(data.get("hand") or {}, source)
+    if protocol is None:
+        protocol = SimProtocol()
+    elif isinstance(protocol, dict):
+        protocol = SimProtocol.from_dict(protocol)
+    states = data["states"].detach().cpu().numpy().astype(np.float64)
+    index = data["object_index"].detach().cpu().numpy().astype(np.int64)
+    objects = [dict(o) for o in data["objects"]]
+    n = len(states)
+    workers = default_workers() if workers is None else max(1, int(workers))
+    workers = min(workers, max(1, n))
+    # Small chunks keep the bar moving and the load balanced; large ones reuse objects.
+    chunk = max(1, min(32, math.ceil(n / (4 * workers)))) if n else 1
+    tasks = _chunks(states, index, objects, chunk)
+    urdf = hand_urdf(
+        protocol.collision
+    )  # build the cache once, before workers race for it
+    results: list[dict | None] = [None] * n
+    t0 = time.perf_counter()
+    bar = tqdm(total=n, desc="simulating grasps", unit="grasp", disable=not progress)
+    try:
+        if workers == 1:
+            # Reuse this process's evaluator across calls with the same settings: callers
+            # such as the dataset builder evaluate many small files in a row.
+            if (
+                _WORKER is None
+                or _WORKER.protocol != protocol
+                or _WORKER.seed != int(seed)
+            ):
+                _init_worker(protocol.to_dict(), seed)
+            for task in tasks:
+                for i, r in _run_chunk(task):
+                    results[i] = r
+                bar.update(len(task[1]))
+        else:
+            ctx = mp.get_context(
+                "spawn"
+            )  # fork after torch/OpenMP threads can deadlock
+            with ctx.Pool(
+                workers, initializer=_init_worker, initargs=(protocol.to_dict(), seed)
+            ) as pool:
+                for chunk_results in pool.imap_unordered(_run_chunk, tasks):
+                    for i, r in chunk_results:
+                        results[i] = r
+                    bar.update(len(chunk_results))
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    rows = [
+        r for r in results
+    ]  # every slot is filled: each task reports all its grasps
+    cpu_seconds = float(sum(r.pop("_cpu_s", 0.0) for r in rows))
+    metrics = aggregate(rows, states, index, objects)
+    metrics.update(
+        {
+            "source": source,
+            "protocol": protocol.to_dict(),
+            "hand": {**data.get("hand", {}), "simulated": urdf.description},
+            "seed": int(seed),
+            "workers": workers,
+            "seconds": seconds,
+            "grasps_per_second": n / seconds if seconds > 0 else None,
+            # CPU time the workers spent simulating (excludes start-up); n / cpu_seconds
+            # is the throughput per free core, whatever else loads the machine.
+            "cpu_seconds": cpu_seconds,
+        }
+    )
+    if per_grasp:
+        metrics["per_grasp"] = [
+            {"index": i, "object": objects[int(index[i])]["name"], **_clean(r)}
+            for i, r in enumerate(rows)
+        ]
+    return metrics
+
+
+SIMULATED_HAND = "shadowhand_gymnasium_robotics"
+
+
+def _check_hand(hand: dict, source: str) -> None:
+    """The simulator has one hand; refuse files whose states belong to another."""
+    name = hand.get("name")
+    if name is not None and name != SIMULATED_HAND:
+        raise ValueError(
+            f"{source}: field 'hand.name' is {name!r}; the pybullet evaluator simulates {SIMULATED_HAND!r} only"
+        )
+    joints = hand.get("joint_names")
+    if joints is not None:
+        from effgrasp.hand.assets import load_shadowhand_assets
+
+        expected = list(load_shadowhand_assets().joint_names)
+        if list(joints) != expected:
+            raise ValueError(
+                f"{source}: field 'hand.joint_names' {list(joints)} differs from the simulated hand's {expected}"
+            )
+
+
+def _clean(result: dict) -> dict:
+    """JSON-safe copy of a per-grasp result (NaN -> None)."""
+    out = {}
+    for k, v in result.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out[k] = v
+    return out
+
+
+def _mm(value: float | None) -> str:
+    return f"{value:>8.2f}" if value is not None else f"{'-':>8}"
+
+
+def iter_rows(metrics: dict) -> Iterable[str]:
+    """Lines of the human-readable summary table printed by `effgrasp-eval`."""
+    yield f"{'object':<28} {'n':>6} {'Suc.6 %':>8} {'Suc.1 %':>8} {'Pen mm':>8} {'Div rad':>8} {'errors':>6}"
+    for row in metrics["objects"]:
+        yield (
+            f"{row['name'][:28]:<28} {row['n']:>6d} {row['suc6']:>8.1f} {row['suc1']:>8.1f} "
+            f"{_mm(row['pen_mm'])} {row['div']:>8.3f} {row['errors']:>6d}"
+        )
+    yield (
+        f"{'ALL':<28} {metrics['n']:>6d} {metrics['suc6']:>8.1f} {metrics['suc1']:>8.1f} "
+        f"{_mm(metrics['pen_mm'])} {metrics['div']:>8.3f} {metrics['errors']:>6d}"
+    )
+
+
+def write_json(metrics: dict, path: str | os.PathLike[str]) -> Path:
+    """Write metrics as JSON atomically."""
+    import json
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        json.dump(metrics, f, indent=2, allow_nan=False)
+    os.replace(tmp, path)
+    return path

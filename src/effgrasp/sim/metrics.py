@@ -1,0 +1,85 @@
+"""Suc.6, Suc.1, Pen and Div from per-grasp simulation results."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["aggregate", "diversity"]
+
+
+def diversity(
+    joint_angles: np.ndarray, object_index: np.ndarray, success: np.ndarray
+) -> tuple[float, int]:
+    """Div: per object, the std of each joint angle over its Suc.6 grasps, averaged over
+    joints, then over objects (radians).
+
+    The std is the unbiased one (torch.std's default, as DGA's script computes it), so an
+    object needs at least two successful grasps to count.
+
+    Args:
+        joint_angles: (N, 24) q of every grasp, as in the grasp file.
+        object_index: (N,) object of each grasp.
+        success: (N,) bool, Suc.6 per grasp.
+
+    Returns:
+        (div, n_objects): the average, 0.0 when no object has two successes, and how
+        many objects it averages.
+    """
+    values = []
+    for k in np.unique(object_index):
+        q = joint_angles[(object_index == k) & success]
+        if len(q) >= 2:
+            values.append(float(np.std(q, axis=0, ddof=1).mean()))
+    return (float(np.mean(values)) if values else 0.0), len(values)
+
+
+def _summary(rows: Sequence[dict], q: np.ndarray, idx: np.ndarray) -> dict:
+    suc6 = np.array([r["suc6"] for r in rows], dtype=bool)
+    suc1 = np.array([r["suc1"] for r in rows], dtype=bool)
+    pen = np.array([r["pen_mm"] for r in rows], dtype=np.float64)
+    div, n_div = diversity(q, idx, suc6)
+    return {
+        "n": len(rows),
+        "suc6": 100.0 * float(suc6.mean()) if len(rows) else 0.0,
+        "suc1": 100.0 * float(suc1.mean()) if len(rows) else 0.0,
+        # NaN marks a grasp whose Pen could not be computed (its error says why).
+        "pen_mm": float(np.nanmean(pen)) if np.isfinite(pen).any() else None,
+        "div": div,
+        "div_objects": n_div,
+        "errors": int(sum(1 for r in rows if r.get("error"))),
+    }
+
+
+def aggregate(
+    rows: Sequence[dict],
+    states: np.ndarray,
+    object_index: np.ndarray,
+    objects: Sequence[dict],
+) -> dict:
+    """Metrics of an evaluation.
+
+    Args:
+        rows: per-grasp results in file order (keys suc6, suc1, pen_mm, error, ...).
+        states: (N, 33) the file's states.
+        object_index: (N,) object of each grasp.
+        objects: the file's object entries.
+
+    Returns:
+        {"suc6", "suc1" (percent), "pen_mm", "div" (rad), "div_objects", "n", "errors",
+        "objects": [per-object rows with the same keys plus "name"]}.
+    """
+    q = np.asarray(states, dtype=np.float64)[:, 9:]
+    idx = np.asarray(object_index)
+    out = _summary(rows, q, idx)
+    per_object = []
+    for k, entry in enumerate(objects):
+        sel = np.flatnonzero(idx == k)
+        if len(sel) == 0:
+            continue
+        row = {"name": entry["name"], "index": k}
+        row.update(_summary([rows[i] for i in sel], q[sel], idx[sel]))
+        per_object.append(row)
+    out["objects"] = per_object
+    return out

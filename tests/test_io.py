@@ -1,0 +1,106 @@
+"""Grasp files: round trip, atomic writes, and clear errors for bad files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from effgrasp.io import FORMAT, load_grasps, load_object, save_grasps
+
+
+def _good(n: int = 3) -> dict:
+    states = np.zeros((n, 33), dtype=np.float32)
+    states[:, 3] = states[:, 7] = 1.0  # identity rotation
+    return {
+        "states": states,
+        "object_index": [0] * (n - 1) + [1],
+        "objects": [
+            {"name": "box_0", "recipe": {"family": "box", "seed": 0}, "scale": 1.0},
+            {"name": "mug", "mesh_path": "/data/mug.obj", "scale": 0.5},
+        ],
+    }
+
+
+def test_round_trip(tmp_path):
+    g = _good()
+    path = save_grasps(
+        tmp_path / "sub" / "g.pt",
+        g["states"],
+        g["object_index"],
+        g["objects"],
+        nfe=8,
+        guidance="eff",
+    )
+    data = load_grasps(path)
+    assert data["format"] == FORMAT
+    assert data["states"].dtype == torch.float32 and data["states"].shape == (3, 33)
+    assert data["object_index"].dtype == torch.int64 and data[
+        "object_index"
+    ].tolist() == [0, 0, 1]
+    assert data["objects"][0]["recipe"] == {"family": "box", "seed": 0}
+    assert data["objects"][1]["scale"] == 0.5
+    assert data["meta"] == {"nfe": 8, "guidance": "eff"}
+    assert data["hand"]["name"] == "shadowhand_gymnasium_robotics"
+    assert not [
+        p for p in path.parent.iterdir() if p.name.endswith(".tmp")
+    ]  # no temp file left
+
+
+def test_recipe_object_loads():
+    obj = load_object(
+        {"name": "box_0", "recipe": {"family": "box", "seed": 0}, "scale": 1.0},
+        n_points=256,
+    )
+    assert obj.name == "box_0" and obj.points.shape == (256, 3) and obj.volume > 0
+
+
+def test_object_model_entry_keeps_its_recipe(tmp_path):
+    from effgrasp.objects import make_object
+
+    obj = make_object("sphere", 3, n_points=64)
+    path = save_grasps(tmp_path / "g.pt", _good(1)["states"], [0], [obj])
+    assert load_grasps(path)["objects"][0]["recipe"] == {"family": "sphere", "seed": 3}
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("format", "effgrasp.grasps/0", "field 'format'"),
+        ("states", torch.zeros(3, 32), r"field 'states' must be a \(N, 33\)"),
+        ("states", torch.full((3, 33), float("nan")), "NaN"),
+        ("object_index", torch.tensor([0, 0, 5]), r"outside \[0, 1\]"),
+        ("object_index", torch.tensor([0, 0]), "field 'object_index' must be a"),
+        ("objects", [{"name": "x"}], "neither 'mesh_path' nor 'recipe'"),
+    ],
+)
+def test_bad_files_name_file_and_field(tmp_path, field, value, message):
+    g = _good()
+    path = save_grasps(tmp_path / "g.pt", g["states"], g["object_index"], g["objects"])
+    data = torch.load(path, weights_only=True)
+    if field == "objects":
+        data["object_index"] = torch.zeros(3, dtype=torch.int64)
+    data[field] = value
+    bad = tmp_path / "bad.pt"
+    torch.save(data, bad)
+    with pytest.raises(ValueError, match=message) as info:
+        load_grasps(bad)
+    assert str(bad) in str(info.value)
+
+
+def test_missing_and_non_torch_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        load_grasps(tmp_path / "nope.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not a torch file")
+    with pytest.raises(ValueError, match="junk.pt"):
+        load_grasps(junk)
+
+
+def test_save_refuses_bad_input(tmp_path):
+    g = _good()
+    with pytest.raises(ValueError, match="states"):
+        save_grasps(
+            tmp_path / "g.pt", g["states"][:, :30], g["object_index"], g["objects"]
+        )
+    assert not (tmp_path / "g.pt").exists()
