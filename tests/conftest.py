@@ -18,3 +18,16 @@ def _isolated_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
         os.environ.pop("EFFGRASP_CACHE", None)
     else:
         os.environ["EFFGRASP_CACHE"] = previous
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_torch_thread() -> None:
+    # The suite runs on 2 cores (CI) next to worker processes of the simulator: for the
+    # tests' small tensors extra intra-op threads only spin and contend (measured 5-25x
+    # slower with 2 threads under load).
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

@@ -6,7 +6,6 @@ import functools
 
 import lightning as L
 import pytest
-import torch
 from rerun.chunk import RrdReader
 from test_data_modules import write_fixture
 

@@ -20,14 +20,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_flow import MEANS, ToyNet, _check_mixture, sample_mixture
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_schedule_is_dga() -> None:
     ddpm = GaussianDiffusion()
     assert ddpm.num_steps == 100 and ddpm.loss_type == "l1"

@@ -29,14 +29,6 @@ from effgrasp.flow import (
 SIGMA_MIN = 1e-5
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def gaussian_velocity(mu: torch.Tensor, s: float):
     def v(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         tc = t.view(-1, 1)

@@ -28,16 +28,6 @@ from effgrasp.synth import (
 from effgrasp.synth.objective import _best_weights
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    # The build machine is shared: oversubscribed OpenMP threads spin and made these
-    # tests ~10x slower with 2 threads than with 1.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 @pytest.fixture(scope="module")
 def hand() -> ShadowHand:
     return ShadowHand()

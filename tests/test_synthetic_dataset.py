@@ -1,0 +1,55 @@
+"""The committed synthetic dataset (data/synthetic): consistent, verified, loadable."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import pytest
+import torch
+
+from data_modules.synthetic import SyntheticDataModule, default_root
+from effgrasp.io.dga import read_dga_grasps
+
+ROOT = default_root()
+
+
+@pytest.fixture(scope="module")
+def manifest() -> dict:
+    assert (ROOT / "manifest.json").is_file(), f"the shipped dataset is missing: {ROOT}"
+    return json.loads((ROOT / "manifest.json").read_text())
+
+
+def test_manifest_matches_the_grasp_file(manifest: dict) -> None:
+    records = read_dga_grasps(ROOT / "synthetic_shadowhand.pt")
+    assert len(records) == manifest["counts"]["grasps"]
+    recipes = json.loads((ROOT / "objects.json").read_text())
+    assert manifest["objects_planned"] == len(recipes) >= 300
+    counts = Counter(records.object_names)
+    assert len(counts) == manifest["objects_built"]
+    for name, n in counts.items():
+        target = manifest["config"]["grasps_per_object"] if recipes[name]["split"] == "train" else \
+            manifest["config"]["eval_grasps_per_object"]
+        assert n <= target
+    assert manifest["yield"]["verified"] == len(records)
+
+
+def test_every_grasp_was_verified_in_simulation(manifest: dict) -> None:
+    data = torch.load(ROOT / "synthetic_shadowhand.pt", weights_only=False)
+    require = manifest["config"]["require"]
+    for i, entry in enumerate(data["metadata"]):
+        assert entry[require] is True, f"grasp {i} did not pass {require}"
+        assert entry["pen_mm"] < manifest["config"]["max_pen_mm"], f"grasp {i} penetrates {entry['pen_mm']} mm"
+
+
+def test_splits_are_disjoint_by_object_and_the_module_loads(manifest: dict) -> None:
+    dm = SyntheticDataModule(num_points=256, batch_size=4)
+    dm.setup()
+    train, val, test = (set(dm.splits[s]) for s in ("train", "val", "test"))
+    assert not (train & val) and not (train & test) and not (val & test)
+    assert len(dm.datasets["train"]) == manifest["counts"]["grasps_per_split"]["train"]
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["state"].shape == (4, 33) and batch["points"].shape == (4, 256, 3)
+    assert (batch["state"][:, 9:].abs() <= 1 + 1e-5).all(), "joints within the hand's limits"
+    families = {dm.object_recipe(n)["family"] for n in train}
+    assert len(families) >= 5
