@@ -118,3 +118,23 @@ def test_guided_sampling_calls_the_energy_once_per_step(data_root) -> None:
     assert torch.isfinite(out.states).all() and len(out.guidance_stats) == 6
     with pytest.raises(ValueError, match="hand and the object"):
         module.sampler().sample(obj.points[:256], None, 2, guidance=factory)
+
+
+def test_ddpm_physics_losses_train_and_are_off_by_default(tmp_path, data_root) -> None:
+    dm = DexGraspNetDataModule(root=data_root, num_points=256, batch_size=8, bounds="hand")
+    dm.setup()
+    batch = next(iter(dm.train_dataloader()))
+    plain = DiffusionModule(build_net("small", 33))
+    physics = DiffusionModule(build_net("small", 33), physics_weights={"erf": 0.3, "spf": 1.0, "srf": 1.0},
+                              physics_points=128)
+    physics.net.load_state_dict(plain.net.state_dict())
+    for m in (plain, physics):
+        m.lower.copy_(dm.lower)
+        m.upper.copy_(dm.upper)
+    gen = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    base, extra = plain.loss(plain.net, batch, gen()), physics.loss(physics.net, batch, gen())
+    assert plain.physics_weights is None and extra > base  # same noise draw, plus non-negative terms
+    extra.backward()
+    assert all(p.grad is not None for p in physics.net.parameters() if p.requires_grad)
+    with pytest.raises(ValueError, match="physics_weights"):
+        DiffusionModule(build_net("small", 33), physics_weights={"pen": 1.0})

@@ -16,3 +16,8 @@ nfe: ${sampler.nfe}
 method: euler
 clamp_joints: true
 seed: ${seed}
+# DGA's physics training losses on the predicted clean state (off by default), e.g.
+# model.physics_weights='{erf: 0.3, spf: 1.0, srf: 1.0}'
+physics_weights: null
+physics_points: 512
+hand_urdf: null

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Callable
 
 import torch
+import torch.nn.functional as F
 
 from ..flow import GaussianDiffusion
 from ..nets import ObjectConditionedNet
@@ -22,6 +23,10 @@ class DiffusionModule(GraspGenerationModule):
         num_steps: T (DGA: 100).
         beta_start, beta_end: linear schedule (DGA: 1e-4, 1e-2).
         loss_type: "l1" (DGA) or "l2".
+        physics_weights: DGA's optional physics training losses on the predicted clean
+            state, as {"erf": w, "spf": w, "srf": w} (None: off, the default). They need
+            the hand the states belong to (`hand_urdf`, default gymnasium-robotics MJCF).
+        physics_points: object points per grasp used by those losses.
         **kwargs: see `GraspGenerationModule` (`nfe` = respaced sampling steps).
     """
 
@@ -31,14 +36,51 @@ class DiffusionModule(GraspGenerationModule):
     def __init__(self, net: ObjectConditionedNet, num_steps: int = 100, beta_start: float = 1e-4,
                  beta_end: float = 1e-2, loss_type: str = "l1", optimizer: Callable | None = None,
                  scheduler: Callable | None = None, ema_decay: float | None = None, nfe: int = 100,
-                 method: str = "euler", clamp_joints: bool = True, seed: int = 0) -> None:
+                 method: str = "euler", clamp_joints: bool = True, seed: int = 0,
+                 physics_weights: dict[str, float] | None = None, physics_points: int = 512,
+                 hand_urdf: str | None = None) -> None:
         super().__init__(net, optimizer=optimizer, scheduler=scheduler, ema_decay=ema_decay, nfe=min(nfe, num_steps),
                          method=method, clamp_joints=clamp_joints, seed=seed)
         self.diffusion = GaussianDiffusion(num_steps, beta_start, beta_end, loss_type)
+        if physics_weights is not None:
+            unknown = set(physics_weights) - {"erf", "spf", "srf"}
+            if unknown or any(w < 0 for w in physics_weights.values()):
+                raise ValueError(f"physics_weights takes non-negative 'erf', 'spf', 'srf', got {dict(physics_weights)}")
+        self.physics_weights = dict(physics_weights) if physics_weights else None
+        self._hand = None
+
+    def _physics_loss(self, batch: dict, x0_hat: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        from ..energy.batched import batched_original_terms
+        from ..energy.field import to_canonical_states
+        from ..hand import ShadowHand
+        from ..hand.normalization import denormalize
+
+        if self._hand is None:
+            self._hand = ShadowHand(device=self.device, n_surface_points=512, urdf_path=self.hparams.hand_urdf)
+        raw = denormalize(x0_hat, self.lower, self.upper)
+        if self.rotation == "object":
+            # The batch's points are already rotated by R^T: the hand is unrotated there.
+            eye = torch.eye(3, device=raw.device).expand(raw.shape[0], 3, 3)
+            raw = to_canonical_states(raw, "object", eye)
+        pts = self._hand.to(self.device).point_sets(raw)
+        p = batch["points"].shape[1]
+        pick = torch.randperm(p, generator=generator, device=generator.device)[: self.hparams.physics_points]
+        terms = batched_original_terms(pts.surface, pts.keypoints, batch["points"][:, pick], batch["normals"][:, pick])
+        return sum(w * terms[k].mean() for k, w in self.physics_weights.items())
 
     def loss(self, net: ObjectConditionedNet, batch: dict, generator: torch.Generator) -> torch.Tensor:
         context = net.encode(batch["points"], batch.get("normals"))
-        return self.diffusion.loss(net.bind(context), batch["state"], generator)
+        if self.physics_weights is None:
+            return self.diffusion.loss(net.bind(context), batch["state"], generator)
+        # The noise loss as GaussianDiffusion.loss computes it, keeping the predicted noise
+        # for the clean-state estimate the physics losses need (DGA).
+        x0 = batch["state"]
+        n = torch.randint(0, self.diffusion.num_steps, (x0.shape[0],), generator=generator, device=x0.device)
+        noise = torch.randn(x0.shape, generator=generator, dtype=x0.dtype, device=x0.device)
+        x_n = self.diffusion.q_sample(x0, n, noise)
+        eps = net(x_n, self.diffusion.time_input(n, x0.dtype), context)
+        base = F.l1_loss(eps, noise) if self.diffusion.loss_type == "l1" else F.mse_loss(eps, noise)
+        return base + self._physics_loss(batch, self.diffusion.predict_x0(x_n, eps, n), generator)
 
     def sampler_parts(self) -> dict:
         return {"diffusion": self.diffusion}
