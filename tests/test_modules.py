@@ -138,3 +138,13 @@ def test_ddpm_physics_losses_train_and_are_off_by_default(tmp_path, data_root) -
     assert all(p.grad is not None for p in physics.net.parameters() if p.requires_grad)
     with pytest.raises(ValueError, match="physics_weights"):
         DiffusionModule(build_net("small", 33), physics_weights={"pen": 1.0})
+
+
+@pytest.mark.parametrize("cls", [FlowMatchingModule, DiffusionModule])
+def test_fast_dev_run_on_the_shipped_synthetic_dataset(tmp_path, cls) -> None:
+    from data_modules.synthetic import SyntheticDataModule
+
+    dm = SyntheticDataModule(num_points=256, batch_size=16)
+    trainer = _trainer(tmp_path, fast_dev_run=True)
+    trainer.fit(cls(build_net("small", 33), nfe=2), dm)
+    assert trainer.global_step == 1 and dm.name == "synthetic"

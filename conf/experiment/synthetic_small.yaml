@@ -10,12 +10,12 @@ defaults:
 task_name: synthetic_small
 tags: [synthetic, small]
 data:
-  batch_size: 128
-  num_points: 512
+  batch_size: 64
+  num_points: 256
 model:
   ema_decay: 0.999
 trainer:
-  max_epochs: 60
+  max_epochs: 200
   check_val_every_n_epoch: 5
 callbacks:
   guided_sampling:
