@@ -321,18 +321,25 @@ class HandModel:
         """
         flat, lead = self._flat(h)
         r_w, t_w = self._world_rigid(flat, self._link_frames)
-        n = flat.shape[0]
+        points = self._pose_link_points(r_w, t_w, self._surface_local_t).reshape(*lead, self.n_surface_points, 3)
+        if not return_normals:
+            return points
+        nrm = self._pose_link_points(r_w, None, self._normal_local_t)
+        return points, nrm.reshape(*lead, self.n_surface_points, 3)
+
+    def _pose_link_points(self, r_w: torch.Tensor, t_w: torch.Tensor | None,
+                          local_t: list[torch.Tensor]) -> torch.Tensor:
+        """Per-link local points (3, n_link) -> (N, sum n_link, 3) under rotations r_w (L, N, 3, 3)
+        and translations t_w (L, N, 3) (None: rotate only, for normals)."""
+        n = r_w.shape[1]
         # One GEMM per link, (N*3, 3) @ (3, n_link), with the base pose folded into the
         # link transform: a per-point gather of 4x4 transforms measured ~8x slower, and
         # batched (N, n_link, 3) @ (N, 3, 3) matmuls ~15x slower on the CPU.
-        pts = torch.cat([(r_w[i].reshape(n * 3, 3) @ self._surface_local_t[i]).reshape(n, 3, -1)
-                         + t_w[i].unsqueeze(-1) for i in range(len(self._links))], dim=2)
-        points = pts.transpose(1, 2).reshape(*lead, self.n_surface_points, 3)
-        if not return_normals:
-            return points
-        nrm = torch.cat([(r_w[i].reshape(n * 3, 3) @ self._normal_local_t[i]).reshape(n, 3, -1)
-                         for i in range(len(self._links))], dim=2)
-        return points, nrm.transpose(1, 2).reshape(*lead, self.n_surface_points, 3)
+        parts = []
+        for i in range(len(self._links)):
+            posed = (r_w[i].reshape(n * 3, 3) @ local_t[i]).reshape(n, 3, -1)
+            parts.append(posed if t_w is None else posed + t_w[i].unsqueeze(-1))
+        return torch.cat(parts, dim=2).transpose(1, 2)
 
     def keypoints(self, h: torch.Tensor) -> torch.Tensor:
         """Keypoints (a centre per phalanx plus fingertips) in the object frame.
@@ -361,13 +368,11 @@ class HandModel:
             HandPoints with surface (..., N, 3), keypoints (..., M, 3), palm (..., 3).
         """
         flat, lead = self._flat(h)
-        n = flat.shape[0]
         rot, t, frames = self._frames(flat)
         frames_r = torch.einsum("nij,fnjk->fnik", rot, frames[..., :3, :3])
         frames_t = torch.einsum("nij,fnj->fni", rot, frames[..., :3, 3]) + t.unsqueeze(0)
         r_s, t_s = frames_r[self._link_frames], frames_t[self._link_frames]
-        surface = torch.cat([(r_s[i].reshape(n * 3, 3) @ self._surface_local_t[i]).reshape(n, 3, -1)
-                             + t_s[i].unsqueeze(-1) for i in range(len(self._links))], dim=2).transpose(1, 2)
+        surface = self._pose_link_points(r_s, t_s, self._surface_local_t)
         kp = torch.einsum("mnij,mj->mni", frames_r[self._kp_frames], self._kp_local) + frames_t[self._kp_frames]
         palm = torch.einsum("nij,j->ni", frames_r[self._palm_frame[0]], self._palm_local) + frames_t[self._palm_frame[0]]
         return HandPoints(
