@@ -268,3 +268,23 @@ def test_result_does_not_depend_on_the_grasp_before(world: SimWorld, geom: HandG
     fresh.close()
     world.run_grasp(far_grasp(world), "box")
     assert world.run_grasp(state, "box").displacement == expected
+
+
+def test_contact_shortcut_agrees_with_the_distance_query(world: SimWorld, geom: HandGeometry, box_file):
+    """`_within` answers from the contact manifold where it can: it must say what
+    `getClosestPoints` says, for a hand in contact and for one far away."""
+    _, obj = box_file
+    world.register_object("box", obj.mesh)
+    points = obj.points.numpy().astype(np.float64)
+    touching = probe_grasp("pushed_1cm", world, geom, points, _sdf(obj))
+    c = world.client
+    for state, expect_contact in ((touching, True), (far_grasp(world, distance=0.1), False)):
+        world._set_hand(state[:3], rot6d_to_matrix_np(state[3:9]), state[9:])
+        world._remove_object()
+        world._object, world._key = world._spawn_object("box"), "box"
+        c.performCollisionDetection()
+        assert bool(c.getContactPoints(world.hand, world._object)) == expect_contact
+        for margin in (0.001, 0.03, 0.08, 0.2):
+            exact = bool(c.getClosestPoints(world.hand, world._object, distance=margin))
+            assert world._within(margin) == exact, (expect_contact, margin)
+    world._remove_object()

@@ -209,8 +209,10 @@ def evaluate(
     n = len(states)
     workers = default_workers() if workers is None else max(1, int(workers))
     workers = min(workers, max(1, n))
-    # Small chunks keep the bar moving and the load balanced; large ones reuse objects.
-    chunk = max(1, min(32, math.ceil(n / (4 * workers)))) if n else 1
+    # Small chunks keep the bar moving and the load balanced (the last chunk is all
+    # that one worker may run alone at the end); a worker keeps every object it has
+    # built, so more chunks cost no rebuilds.
+    chunk = max(1, min(8, math.ceil(n / (16 * workers)))) if n else 1
     tasks = _chunks(states, index, objects, chunk)
     urdf = hand_urdf(
         protocol.collision

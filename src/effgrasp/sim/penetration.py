@@ -74,10 +74,9 @@ class HandGeometry:
                     eq = ConvexHull(verts).equations  # n . x + d <= 0 inside, n unit
                     # Triangulated facets repeat their plane: keep one copy of each.
                     eq = np.unique(np.round(eq, 9), axis=0)
-                    centre = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
-                    radius = float(np.linalg.norm(verts - centre, axis=1).max())
+                    # The hull lies in the vertices' box: a cheap first test.
                     self._planes.append(
-                        (i, eq[:, :3].copy(), eq[:, 3].copy(), centre, radius)
+                        (i, eq[:, :3].copy(), eq[:, 3].copy(), verts.min(axis=0), verts.max(axis=0))
                     )
             if collision == "capsules":
                 for c in bg.collision:
@@ -126,18 +125,16 @@ class HandGeometry:
 
         Returns:
             (M,) depth, metres: positive inside some link, <= 0 outside (for hulls the
-            outside value is a lower bound of minus the distance, or -inf beyond the
-            hull's bounding sphere: only its sign matters).
+            outside value is a lower bound of minus the distance, or -inf outside the
+            hull's bounding box: only its sign matters).
         """
         depth = np.full(len(points), -np.inf)
-        for i, normals, offsets, centre, radius in self._planes:
+        for i, normals, offsets, lo, hi in self._planes:
             if links is not None and i not in links:
                 continue
             local = (points - frames[i, :3, 3]) @ frames[i, :3, :3]
-            # Only points inside the hull's bounding sphere can be inside the hull.
-            near = np.flatnonzero(
-                np.sum((local - centre) ** 2, axis=1) < radius * radius
-            )
+            # Only points inside the hull's bounding box can be inside the hull.
+            near = np.flatnonzero(np.all((local > lo) & (local < hi), axis=1))
             if len(near) == 0:
                 continue
             # Inside a convex polytope, the depth is the distance to the nearest face plane.

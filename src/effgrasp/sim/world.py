@@ -25,10 +25,13 @@ body frame *is* the centre-of-mass frame that `getBasePositionAndOrientation` re
 from __future__ import annotations
 
 import contextlib
+import functools
+import inspect
 import math
 import os
 import sys
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +48,36 @@ __all__ = [
 ]
 
 FINGER_PREFIXES = ("FF", "MF", "RF", "LF", "TH")
+
+
+class _Client:
+    """pybullet's functions bound to one physics client, looked up once each.
+
+    `pybullet_utils.bullet_client.BulletClient` builds a new partial (and runs
+    `inspect.isbuiltin`) on every attribute access: ~1.7 us a call, and a grasp test
+    makes ~1,250 calls. Here the first access caches the bound function on the instance.
+    """
+
+    def __init__(self, pb: Any) -> None:
+        self._pb = pb
+        self._pid = os.getpid()
+        self._client = pb.connect(pb.DIRECT)
+        if self._client < 0:
+            raise RuntimeError("pybullet could not open a DIRECT physics client")
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._pb, name)
+        if inspect.isbuiltin(attr):
+            attr = functools.partial(attr, physicsClientId=self._client)
+        self.__dict__[name] = attr
+        return attr
+
+    def __del__(self) -> None:
+        # A forked child must not close its parent's client.
+        if getattr(self, "_client", -1) >= 0 and self._pid == os.getpid():
+            with contextlib.suppress(Exception):
+                self._pb.disconnect(physicsClientId=self._client)
+            self._client = -1
 
 
 @contextlib.contextmanager
@@ -116,15 +149,17 @@ class SimWorld:
     #: Clearance (m) kept on top of the object's possible travel before the hand may
     #: sleep through a phase (covers rotation of the object and contact margins).
     FAR_MARGIN = 0.03
+    #: Bound (m) on how far a hand link moves in one step: the drives' squeeze moves a
+    #: fingertip ~1.5 mm per step at most (0.05 rad x gain 0.3 x 10 cm lever).
+    HAND_STEP_TRAVEL = 0.01
 
     def __init__(
         self, protocol: SimProtocol | None = None, urdf: HandURDF | None = None
     ) -> None:
         with quiet_stdout():
             import pybullet
-            from pybullet_utils import bullet_client
 
-            self.client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+            self.client = _Client(pybullet)
         self.protocol = protocol or SimProtocol()
         self.urdf = urdf or hand_urdf(self.protocol.collision)
         self.pb = pybullet
@@ -172,8 +207,10 @@ class SimWorld:
 
         limits = load_shadowhand_assets().joint_limits.astype(np.float64)
         self.lower, self.upper = limits[:, 0], limits[:, 1]
-        self._shapes: dict[str, tuple[int, np.ndarray, float, np.ndarray]] = {}
+        # key -> (collision shape, CoM, mass, inertia diagonal, radius about the CoM)
+        self._shapes: dict[str, tuple[int, np.ndarray, float, np.ndarray, float]] = {}
         self._object: int | None = None
+        self._key: str | None = None
 
     def _load_hand(self) -> None:
         """(Re)load the hand URDF and set its friction.
@@ -226,10 +263,12 @@ class SimWorld:
         inertia = self.protocol.object_density * np.diag(
             np.asarray(mesh.moment_inertia, dtype=np.float64)
         )
-        self._shapes[key] = (shape, center, mass, np.maximum(inertia, 1e-12))
+        # Radius of the object about its CoM: bounds how far a rotation moves its surface.
+        radius = float(np.linalg.norm(np.asarray(mesh.vertices) - center, axis=1).max())
+        self._shapes[key] = (shape, center, mass, np.maximum(inertia, 1e-12), radius)
 
     def _spawn_object(self, key: str) -> int:
-        shape, center, mass, inertia = self._shapes[key]
+        shape, center, mass, inertia, _ = self._shapes[key]
         c, pr = self.client, self.protocol
         body = c.createMultiBody(
             baseMass=mass, baseCollisionShapeIndex=shape, basePosition=center.tolist()
@@ -363,8 +402,27 @@ class SimWorld:
         cost (a contact would wake it anyway).
         """
         margin = self.FAR_MARGIN + self._reach(steps, forced)
-        near = self.client.getClosestPoints(self.hand, self._object, distance=margin)
-        self._set_sleep(not near)
+        self._set_sleep(not self._within(margin))
+
+    def _within(self, margin: float) -> bool:
+        """Whether some hand point lies within `margin` of the object.
+
+        A held object answers from the contact manifold that the last collision pass
+        left (a list read, ~100x cheaper than `getClosestPoints`' distance queries over
+        every nearby link pair): a contact point at distance d proves the answer when
+        d plus how far both bodies can have moved since that pass (one step: the
+        object's speed times dt, plus `HAND_STEP_TRAVEL`) is still under `margin`.
+        Otherwise the exact query decides.
+        """
+        c, pr = self.client, self.protocol
+        contacts = c.getContactPoints(self.hand, self._object)
+        if contacts:
+            lin, ang = c.getBaseVelocity(self._object)
+            radius = self._shapes[self._key][4]
+            travel = (np.linalg.norm(lin) + np.linalg.norm(ang) * radius) * pr.dt + self.HAND_STEP_TRAVEL
+            if min(pt[8] for pt in contacts) + travel < margin:
+                return True
+        return bool(c.getClosestPoints(self.hand, self._object, distance=margin))
 
     def _set_sleep(self, sleep: bool) -> None:
         # Set every time (no cached state): Bullet may wake the hand by itself.
@@ -419,6 +477,7 @@ class SimWorld:
         passed = {n: False for n in names}
         self._remove_object()
         self._object = self._spawn_object(key)
+        self._key = key
         # Refresh the bounding boxes of the moved hand (Bullet updates them only when it
         # steps), so the closest-point queries see this grasp's pose, not the last one's.
         c.performCollisionDetection()
@@ -471,3 +530,4 @@ class SimWorld:
         """Disconnect the pybullet client."""
         with contextlib.suppress(self.pb.error):  # already disconnected
             self.client.disconnect()
+        self.client._client = -1
