@@ -288,3 +288,18 @@ def test_contact_shortcut_agrees_with_the_distance_query(world: SimWorld, geom: 
             exact = bool(c.getClosestPoints(world.hand, world._object, distance=margin))
             assert world._within(margin) == exact, (expect_contact, margin)
     world._remove_object()
+
+
+def test_box_cull_keeps_every_positive_depth(world: SimWorld, geom: HandGeometry, box_file):
+    """Pen culls object points by each hull's box; the depths inside must not change."""
+    _, obj = box_file
+    points = obj.points.numpy().astype(np.float64)
+    state = probe_grasp("pushed_1cm", world, geom, points, _sdf(obj))
+    world._set_hand(state[:3], rot6d_to_matrix_np(state[3:9]), state[9:])
+    frames = world.link_frames()
+    full = geom.inside_depth(points, frames)
+    culled = geom.inside_depth(points, frames, inside_only=True)
+    inside = full > 0
+    assert inside.sum() > 10
+    np.testing.assert_array_equal(culled[inside], full[inside])
+    assert np.all(culled[~inside] <= 0)

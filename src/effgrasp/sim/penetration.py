@@ -74,9 +74,11 @@ class HandGeometry:
                     eq = ConvexHull(verts).equations  # n . x + d <= 0 inside, n unit
                     # Triangulated facets repeat their plane: keep one copy of each.
                     eq = np.unique(np.round(eq, 9), axis=0)
-                    # The hull lies in the vertices' box: a cheap first test.
+                    centre = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
+                    radius = float(np.linalg.norm(verts - centre, axis=1).max())
                     self._planes.append(
-                        (i, eq[:, :3].copy(), eq[:, 3].copy(), verts.min(axis=0), verts.max(axis=0))
+                        (i, eq[:, :3].copy(), eq[:, 3].copy(), centre, radius,
+                         verts.min(axis=0), verts.max(axis=0))
                     )
             if collision == "capsules":
                 for c in bg.collision:
@@ -114,7 +116,8 @@ class HandGeometry:
         )
 
     def inside_depth(
-        self, points: np.ndarray, frames: np.ndarray, links: set[int] | None = None
+        self, points: np.ndarray, frames: np.ndarray, links: set[int] | None = None,
+        inside_only: bool = False,
     ) -> np.ndarray:
         """How deep each point lies inside the hand's collision geometry.
 
@@ -122,19 +125,25 @@ class HandGeometry:
             points: (M, 3) world points.
             frames: (L, 4, 4) link frames.
             links: only these link indices (default: all).
+            inside_only: only the positive depths are wanted (Pen): points outside a
+                hull's bounding box are skipped for that hull (a tighter, cheaper cull
+                than the bounding sphere).
 
         Returns:
             (M,) depth, metres: positive inside some link, <= 0 outside (for hulls the
-            outside value is a lower bound of minus the distance, or -inf outside the
-            hull's bounding box: only its sign matters).
+            outside value is a lower bound of minus the distance, or -inf beyond the
+            hull's bounding sphere, or its box when `inside_only`).
         """
         depth = np.full(len(points), -np.inf)
-        for i, normals, offsets, lo, hi in self._planes:
+        for i, normals, offsets, centre, radius, lo, hi in self._planes:
             if links is not None and i not in links:
                 continue
             local = (points - frames[i, :3, 3]) @ frames[i, :3, :3]
-            # Only points inside the hull's bounding box can be inside the hull.
-            near = np.flatnonzero(np.all((local > lo) & (local < hi), axis=1))
+            # Only points inside the hull's bounding sphere (box) can be inside the hull.
+            if inside_only:
+                near = np.flatnonzero(np.all((local > lo) & (local < hi), axis=1))
+            else:
+                near = np.flatnonzero(np.sum((local - centre) ** 2, axis=1) < radius * radius)
             if len(near) == 0:
                 continue
             # Inside a convex polytope, the depth is the distance to the nearest face plane.
@@ -172,7 +181,7 @@ class HandGeometry:
         hand_points = self.surface_points(frames)
         hand_in_object = float(max(0.0, -float(np.min(object_sdf(hand_points)))))
         object_in_hand = float(
-            max(0.0, float(np.max(self.inside_depth(object_points, frames))))
+            max(0.0, float(np.max(self.inside_depth(object_points, frames, inside_only=True))))
         )
         return {
             "pen_m": max(hand_in_object, object_in_hand),
