@@ -87,6 +87,12 @@ def test_sample_for_a_mesh_with_rerun(tmp_path, trained) -> None:
     assert grasps["states"].shape == (3, 33) and grasps["objects"][0]["mesh_path"] == str(mesh.resolve())
     assert (tmp_path / "t.rrd").is_file() and summary["energy"]["total"]["mean"] >= 0
     assert json.loads((tmp_path / "g.json").read_text())["n"] == 3
+    # The network is fed clouds of the size it was trained on (data.num_points=256)...
+    assert summary["object_points"] == 256 == torch.load(trained["last_checkpoint"], weights_only=False)["effgrasp"]["num_points"]
+    # ...unless told otherwise.
+    other = sample(_compose("sample", [f"ckpt_path={trained['last_checkpoint']}", f"object={mesh}", "n=1", "nfe=2",
+                                       "guidance=none", "object_points=300", f"out={tmp_path}/h.pt"], tmp_path))
+    assert other["object_points"] == 300
     with pytest.raises(UserError, match="no such mesh"):
         sample(_compose("sample", [f"ckpt_path={trained['last_checkpoint']}", "object=/nope.obj"], tmp_path))
     with pytest.raises(UserError, match="checkpoint not found: .*missing.ckpt"):

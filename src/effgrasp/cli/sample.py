@@ -40,6 +40,17 @@ def _objects(cfg: DictConfig) -> tuple[list[dict], object]:
     return entries[: cfg.max_objects] if cfg.max_objects else entries, dm
 
 
+def _object_points(cfg: DictConfig, module) -> int:
+    """Object points fed to the network: `object_points`, or null for the checkpoint's
+    training cloud size (the encoder's nominal size for checkpoints that do not say)."""
+    n = cfg.get("object_points")
+    if n is None:
+        n = module.data_info.get("num_points", module.net.config.encoder.n_points)
+    if int(n) < 1:
+        raise UserError(f"object_points must be >= 1, got {n}")
+    return int(n)
+
+
 def sample(cfg: DictConfig) -> dict:
     """Sample `cfg.n` grasps per object; returns the summary written beside the grasp file."""
     from effgrasp.hand import ShadowHand
@@ -58,6 +69,7 @@ def sample(cfg: DictConfig) -> dict:
         energy = hydra.utils.instantiate(cfg.energy)
     except Exception as exc:
         raise unwrap_instantiation_error(exc) from exc
+    n_points = _object_points(cfg, module)
     hand = ShadowHand(device=cfg.device, n_surface_points=int(cfg.n_surface_points), urdf_path=cfg.hand_urdf)
     sampler = module.sampler(nfe=int(cfg.nfe), method=cfg.method)
     states, index, seconds, terms = [], [], 0.0, {"total": [], "erf": [], "spf": [], "srf": []}
@@ -67,10 +79,10 @@ def sample(cfg: DictConfig) -> dict:
     for k, entry in enumerate(tqdm(entries, desc="sampling", unit="object", disable=len(entries) < 2)):
         obj = load_object(entry, n_points=10240).to(cfg.device)
         if dm is not None:
-            points, normals = dm.object_points(entry["name"], entry["scale"], n=int(cfg.object_points), seed=cfg.seed)
+            points, normals = dm.object_points(entry["name"], entry["scale"], n=n_points, seed=cfg.seed)
         else:
             pick = torch.randperm(obj.points.shape[0], generator=torch.Generator().manual_seed(cfg.seed))
-            points, normals = obj.points[pick[: int(cfg.object_points)]], obj.normals[pick[: int(cfg.object_points)]]
+            points, normals = obj.points[pick[:n_points]], obj.normals[pick[:n_points]]
         gen = torch.Generator(device=cfg.device).manual_seed(int(cfg.seed) * 1009 + k)
         keep_traj = cfg.rerun is not None and k == 0
         res = sampler.sample(points, normals, int(cfg.n), guidance=guidance, hand=hand, obj=obj, energy=energy,
@@ -87,7 +99,7 @@ def sample(cfg: DictConfig) -> dict:
     meta = {"ckpt_path": str(ckpt), "kind": sampler.kind, "nfe": sampler.nfe, "method": sampler.method,
             "guidance": None if cfg.get("guidance") is None else
             {"target": cfg.guidance._target_, **{k: v for k, v in dict(cfg.guidance).items() if not k.startswith("_")}},
-            "energy": energy.config(), "seed": int(cfg.seed)}
+            "energy": energy.config(), "seed": int(cfg.seed), "object_points": n_points}
     save_grasps(out, torch.cat(states), torch.cat(index), entries, hand=hand.record(), **meta)
     n_total = len(entries) * int(cfg.n)
     summary = {"grasps": str(out), "objects": len(entries), "n": n_total, "seconds": seconds,

@@ -90,7 +90,10 @@ class GraspGenerationModule(L.LightningModule):
         first = 9 if dm.rotation == "state" else 3
         self.joint_limits.copy_(torch.stack([dm.lower[first:], dm.upper[first:]], dim=1))
         self.rotation = dm.rotation
-        self.data_info = {"dataset": dm.name, "rotation": dm.rotation, "bounds": dm.bounds}
+        # num_points: the encoder's kNN groups span a region set by the cloud's density, so
+        # sampling should feed clouds of the size it was trained on.
+        self.data_info = {"dataset": dm.name, "rotation": dm.rotation, "bounds": dm.bounds,
+                          "num_points": int(dm.num_points)}
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["effgrasp"] = {"format": CHECKPOINT_FORMAT, "kind": self.kind, "net_config": self.net_config,
@@ -101,7 +104,8 @@ class GraspGenerationModule(L.LightningModule):
         if meta.get("kind") not in (None, self.kind):
             raise ValueError(f"this checkpoint holds a '{meta['kind']}' model, not a '{self.kind}' one")
         self.rotation = meta.get("rotation", self.rotation)
-        self.data_info = {k: meta[k] for k in ("dataset", "bounds") if k in meta} | {"rotation": self.rotation}
+        self.data_info = {k: meta[k] for k in ("dataset", "bounds", "num_points") if k in meta} \
+            | {"rotation": self.rotation}
 
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):
