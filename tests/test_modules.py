@@ -41,6 +41,7 @@ def test_fast_dev_run_and_checkpoint_round_trip(tmp_path, data_root, cls) -> Non
     trainer.save_checkpoint(path)
     loaded = load_module(path)
     assert type(loaded) is cls and loaded.rotation == "state"
+    assert loaded.data_info["num_points"] == module.data_info["num_points"] == 256
     for a, b in zip(module.net.state_dict().values(), loaded.net.state_dict().values()):
         assert torch.equal(a, b)
     pts, nrm = dm.object_points("obj_d", 1.0, n=256)
@@ -88,6 +89,11 @@ def test_resume_matches_uninterrupted_training(tmp_path, data_root) -> None:
     assert t_straight.global_step == t_resumed.global_step == 4
     for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         assert torch.allclose(a, b, atol=1e-6), f"{name} differs after resume"
+    # Resuming from a checkpoint that predates a data_info field keeps what setup() found.
+    old = torch.load(tmp_path / "b" / "last.ckpt", weights_only=False)
+    del old["effgrasp"]["num_points"]
+    resumed.on_load_checkpoint(old)
+    assert resumed.data_info["num_points"] == 128 and resumed.data_info["dataset"] == "dexgraspnet"
     opt_a = t_straight.optimizers[0].state_dict()["state"]
     opt_b = t_resumed.optimizers[0].state_dict()["state"]
     for k in opt_a:

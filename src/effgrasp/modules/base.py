@@ -104,8 +104,11 @@ class GraspGenerationModule(L.LightningModule):
         if meta.get("kind") not in (None, self.kind):
             raise ValueError(f"this checkpoint holds a '{meta['kind']}' model, not a '{self.kind}' one")
         self.rotation = meta.get("rotation", self.rotation)
+        # When resuming, `setup` has already described the DataModule in use: keep that
+        # and only fill in what it did not say (a checkpoint loaded for sampling has no
+        # DataModule, so everything comes from the checkpoint).
         self.data_info = {k: meta[k] for k in ("dataset", "bounds", "num_points") if k in meta} \
-            | {"rotation": self.rotation}
+            | self.data_info | {"rotation": self.rotation}
 
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):
