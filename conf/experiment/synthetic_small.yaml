@@ -2,6 +2,9 @@
 # The shipped checkpoint checkpoints/synthetic_small.ckpt: the small flow-matching model
 # on the embedded synthetic dataset, CPU. Command:
 #   effgrasp-train experiment=synthetic_small
+# 120 epochs x 150 steps (18,000 steps) took 105 minutes on the 2-core CPU machine
+# (README, "The shipped checkpoint"); the loss is still falling at the end: more epochs
+# (trainer.max_epochs=...) or trainer=gpu train it further.
 defaults:
   - override /data: synthetic
   - override /model: eff_fm
@@ -15,7 +18,7 @@ data:
 model:
   ema_decay: 0.999
 trainer:
-  max_epochs: 200
+  max_epochs: 120
   check_val_every_n_epoch: 5
 callbacks:
   guided_sampling:
