@@ -72,6 +72,13 @@ def _object_entry(obj: Any, i: int) -> dict:
     return entry
 
 
+def _cpu_tensor(x, np_dtype: type, dtype: torch.dtype) -> torch.Tensor:
+    """A tensor, array or sequence as a detached, contiguous CPU tensor of `dtype`."""
+    if not torch.is_tensor(x):
+        x = torch.as_tensor(np.asarray(x, dtype=np_dtype))
+    return x.detach().to("cpu", dtype).contiguous()
+
+
 def save_grasps(
     path: str | os.PathLike[str],
     states: torch.Tensor | np.ndarray,
@@ -99,22 +106,8 @@ def save_grasps(
     path = Path(path)
     data = {
         "format": FORMAT,
-        "states": torch.as_tensor(
-            np.asarray(states, dtype=np.float32)
-            if not torch.is_tensor(states)
-            else states
-        )
-        .detach()
-        .to("cpu", torch.float32)
-        .contiguous(),
-        "object_index": torch.as_tensor(
-            np.asarray(object_index, dtype=np.int64)
-            if not torch.is_tensor(object_index)
-            else object_index
-        )
-        .detach()
-        .to("cpu", torch.int64)
-        .contiguous(),
+        "states": _cpu_tensor(states, np.float32, torch.float32),
+        "object_index": _cpu_tensor(object_index, np.int64, torch.int64),
         "objects": [_object_entry(o, i) for i, o in enumerate(objects)],
         "hand": dict(hand) if hand is not None else default_hand(),
         "meta": dict(meta),
