@@ -196,12 +196,15 @@ def test_unrepairable_mesh_raises(tmp_path: Path, vertices: list, faces: list) -
         ObjectModel.from_trimesh(trimesh.Trimesh(vertices, faces, process=False), "sheet")
 
 
-def test_open_surface_that_stays_open_raises() -> None:
-    # A cylinder without caps: two 48-edge holes trimesh's hole filler does not close.
+def test_open_tube_gets_an_inside_from_the_winding_number() -> None:
+    # A cylinder without caps: two 48-edge holes that no hole filler closes exactly. Its
+    # winding number is near 1 along the axis, so the proxy is a solid rod.
     tube = trimesh.creation.cylinder(radius=0.02, height=0.1, sections=48)
     walls = tube.faces[np.abs(tube.face_normals[:, 2]) < 0.5]
-    with pytest.raises(ValueError, match="tube.*(watertight|no volume)"):
-        ObjectModel.from_trimesh(trimesh.Trimesh(tube.vertices, walls), "tube")
+    obj = ObjectModel.from_trimesh(trimesh.Trimesh(tube.vertices, walls), "tube", disk_cache=False)
+    assert obj.repair["status"] == "remeshed" and obj.mesh.is_watertight
+    d = obj.sdf(torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 0.03], [0.03, 0.0, 0.0]]))
+    assert d[0] < -0.015 and d[1] < -0.015 and d[2] > 0.009
 
 
 def test_bad_arguments_raise() -> None:

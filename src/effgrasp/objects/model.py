@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -10,11 +11,16 @@ import numpy as np
 import torch
 import trimesh
 
-from effgrasp.objects.loading import load_mesh, make_watertight
+from effgrasp.errors import ConfigError, MeshError
+from effgrasp.objects.loading import load_mesh
+from effgrasp.objects.repair import RepairSettings, repair_mesh
 from effgrasp.objects.sdf import SDFGrid, check_points, default_cache_dir
 from effgrasp.objects.surface import nearest_points, sample_surface
+from effgrasp.objects.units import check_extent
 
 __all__ = ["DEFAULT_N_POINTS", "ObjectModel"]
+
+log = logging.getLogger(__name__)
 
 DEFAULT_N_POINTS = 4096
 
@@ -23,11 +29,20 @@ class ObjectModel:
     """A watertight object mesh in metres, its surface point cloud and its SDF.
 
     The object's frame is the mesh's own (procedural shapes are centred on their centre
-    of mass); nothing is moved on loading.
+    of mass); nothing is moved on loading. Meshes that are not closed get a watertight
+    proxy (:func:`effgrasp.objects.repair.repair_mesh`): the SDF, the point cloud, the
+    simulator's convex parts and Pen all use ``mesh``, the proxy; ``display_mesh`` is
+    the source as given (scaled), for rerun and figures.
 
     Attributes:
         name: object name (a file's stem for :meth:`from_file`).
-        mesh: the scaled, watertight, outward-wound ``trimesh.Trimesh``, metres.
+        mesh: the scaled, watertight, outward-wound ``trimesh.Trimesh``, metres (the
+            source itself when it was closed, else its proxy).
+        display_mesh: the scaled source mesh, unrepaired (UVs and parts as given).
+        repair: JSON-safe report of what was done to get ``mesh`` (``status`` "closed",
+            "merged" or "remeshed", ``steps``, ``hausdorff_mm``, ...; see
+            :class:`effgrasp.objects.repair.RepairResult`), plus ``extent_m`` and
+            ``size_warning``.
         scale: factor applied to the source mesh's vertices.
         mesh_path: the source file, or None for meshes built in memory.
         points: (N, 3) surface points sampled uniformly by area, the same for the same
@@ -52,8 +67,10 @@ class ObjectModel:
         disk_cache: bool = True,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
+        size_check: str = "warn",
+        repair_settings: RepairSettings | None = None,
     ):
-        """Scale and check ``mesh`` and sample its surface; prefer the classmethods.
+        """Scale, check and repair ``mesh`` and sample its surface; prefer the classmethods.
 
         Args:
             mesh: source mesh, units of the source; not modified.
@@ -66,22 +83,37 @@ class ObjectModel:
                 spacing (extent + 2 * margin) / (resolution - 1) under the thinnest wall:
                 64 gives ~2.5 mm for a 10 cm object, enough for a mug's 5 mm wall.
             sdf_margin: padding of the SDF grid's box around the mesh, metres.
-            cache_dir: directory of SDF grids cached on disk (files under ``sdf/``,
-                keyed by mesh hash and grid settings); None means
+            cache_dir: directory of SDF grids and proxy meshes cached on disk (under
+                ``sdf/`` and ``proxy/``, keyed by mesh hash and settings); None means
                 :func:`effgrasp.objects.default_cache_dir` (``$EFFGRASP_CACHE`` or
                 ``~/.cache/effgrasp``), looked up when the grid is first built.
-            disk_cache: False keeps grids in memory only.
+            disk_cache: False keeps grids and proxies in memory only.
             device, dtype: of ``points`` and ``normals``.
+            size_check: "warn" (log the likely fix when the largest extent is outside
+                1-50 cm), "error" (raise instead) or "off".
+            repair_settings: knobs of the watertight proxy; default
+                :class:`~effgrasp.objects.repair.RepairSettings`.
 
         Raises:
-            ValueError: non-positive scale, or a mesh that cannot be made watertight.
+            ConfigError: non-positive or non-finite scale.
+            MeshError: a mesh with no volume (flat, a lone triangle, an open sheet),
+                no area or non-finite vertices; with ``size_check="error"``, an
+                implausible size.
         """
-        if not scale > 0:
-            raise ValueError(f"{name}: scale must be > 0, got {scale}")
+        if not 0 < scale < float("inf"):
+            raise ConfigError(f"{mesh_path or name}: scale must be a finite number > 0, got {scale}")
+        label = str(mesh_path or name)
         scaled = mesh.copy()
         if scale != 1.0:
             scaled.apply_scale(scale)
-        self.mesh: trimesh.Trimesh = make_watertight(scaled, name=str(mesh_path or name))
+        directory = (Path(cache_dir) if cache_dir is not None else default_cache_dir()) if disk_cache else None
+        repaired = repair_mesh(scaled, name=label, settings=repair_settings, cache_dir=directory)
+        self.mesh: trimesh.Trimesh = repaired.mesh
+        self.display_mesh: trimesh.Trimesh = scaled
+        extent = float(np.max(self.mesh.extents))
+        warning = check_extent(extent, label, scale, size_check)
+        self.repair: dict = {**repaired.report, "extent_m": extent, "size_warning": warning}
+        (log.debug if repaired.report["status"] == "closed" else log.info)("%s", repaired.summary(label))
         self.name = name
         self.scale = float(scale)
         self.mesh_path = None if mesh_path is None else str(mesh_path)
@@ -113,19 +145,24 @@ class ObjectModel:
         disk_cache: bool = True,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
+        size_check: str = "warn",
+        repair_settings: RepairSettings | None = None,
     ) -> ObjectModel:
-        """Load a .obj/.stl/.ply/.glb file (a scene's geometries are concatenated).
+        """Load a .obj/.stl/.ply/.glb/.gltf/.off file (a scene's nodes are placed and concatenated).
+
+        Open, textured and multi-part meshes are accepted: see :class:`ObjectModel`.
 
         Args:
             path: mesh file.
             scale: multiplies the file's vertices (to metres).
             name: object name; default the file's stem.
-            n_points, seed, sdf_resolution, sdf_margin, cache_dir, disk_cache, device, dtype: as for
-                :class:`ObjectModel`.
+            n_points, seed, sdf_resolution, sdf_margin, cache_dir, disk_cache, device, dtype,
+                size_check, repair_settings: as for :class:`ObjectModel`.
 
         Raises:
             FileNotFoundError: no file at ``path``.
-            ValueError: unreadable, empty, or not watertight after repair.
+            MeshError: unknown format, empty or unreadable file, no triangles, or a
+                mesh with no volume (see :class:`ObjectModel`).
         """
         return cls(
             load_mesh(path),
@@ -140,6 +177,8 @@ class ObjectModel:
             disk_cache=disk_cache,
             device=device,
             dtype=dtype,
+            size_check=size_check,
+            repair_settings=repair_settings,
         )
 
     @classmethod
@@ -157,14 +196,16 @@ class ObjectModel:
         disk_cache: bool = True,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
+        size_check: str = "warn",
+        repair_settings: RepairSettings | None = None,
     ) -> ObjectModel:
         """Wrap an in-memory mesh (not modified); arguments as for :class:`ObjectModel`.
 
         Raises:
-            ValueError: not a non-empty Trimesh, or not watertight after repair.
+            MeshError: not a non-empty Trimesh, or a mesh with no volume.
         """
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            raise ValueError(f"{name}: expected a non-empty trimesh.Trimesh, got {type(mesh).__name__}")
+            raise MeshError(f"{name}: expected a non-empty trimesh.Trimesh, got {type(mesh).__name__}")
         return cls(
             mesh,
             name,
@@ -177,6 +218,8 @@ class ObjectModel:
             disk_cache=disk_cache,
             device=device,
             dtype=dtype,
+            size_check=size_check,
+            repair_settings=repair_settings,
         )
 
     # -- geometry ------------------------------------------------------------------

@@ -1,0 +1,445 @@
+"""Watertight proxies of the meshes users have: open, textured, multi-part, any size.
+
+Real object meshes (scans, CAD exports, textured OBJ files) are rarely closed. The SDF,
+the surface point clouds, the convex decomposition and Pen all need a closed,
+outward-wound surface, so every mesh goes through :func:`repair_mesh`, which returns a
+watertight *proxy* and a report of what was done. The source mesh is kept untouched
+for display (``ObjectModel.display_mesh``).
+
+The ladder, cheapest first:
+
+``closed``
+    The mesh is watertight as given: only the winding is made consistent and outward
+    (``trimesh.repair.fix_normals``), as every mesh always got. Nothing else changes.
+``merged``
+    It closes once vertices are merged *by position* (OBJ files split a vertex at every
+    UV seam and normal crease, and ``merge_vertices()`` with its defaults keeps those
+    splits), degenerate and duplicate faces are dropped, triangle and quad holes are
+    filled and the winding is fixed; or it
+    is closed but made of overlapping parts, which are united with manifold3d (an exact
+    boolean on closed 2-manifolds), so that a point inside any part is inside.
+``remeshed``
+    Anything else (holes, non-manifold edges, a mesh of more than ``max_faces`` faces):
+    the generalized winding number of the merged surface (libigl's fast winding number,
+    Barnes-Hut on the triangle soup; Jacobson et al. 2013, Barill et al. 2018) is taken
+    on a regular grid, its 0.5 level set is extracted by marching cubes (libigl) and
+    the result is decimated (libigl, edge collapses) to at most ``target_faces`` faces.
+    The winding number is what makes open meshes have an inside: a cup without its
+    bottom still encloses its wall, a box with a missing face is still a box. Grid
+    spacing: the finer of 1 mm and 1/128 of the largest extent, made coarser only where
+    the grid would pass ``max_nodes`` nodes. A surface with no inside (a lone triangle,
+    a flat or open sheet) gives no level set and is refused.
+
+Every repair other than ``closed`` reports how far the proxy lies from the source:
+``original_to_proxy_mm`` (largest distance from points sampled on the source to the
+proxy; large where the source has surface inside the solid, e.g. the buried end of a
+handle), ``proxy_to_original_mm`` (large where the proxy closes a hole the source left
+open) and ``hausdorff_mm``, the larger of the two. Remeshed and united proxies are
+cached on disk under ``<cache>/proxy/``, keyed by the content hash of the scaled mesh
+and the settings, and written atomically.
+
+Measured on this project's 2-core CPU machine (``effgrasp-bench --only mesh``, and
+``docs/objects.md`` for the table): pybullet_data's ``objects/mug.obj`` (864 faces,
+open handle) remeshes at 0.95 mm in about 7 s; a 1.25M-face open sphere in bounded time
+and memory (see the docs for the figures).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import logging
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from effgrasp.errors import MeshError
+
+__all__ = ["RepairSettings", "RepairResult", "clean_mesh", "repair_mesh", "surface_distances_mm"]
+
+log = logging.getLogger(__name__)
+
+# Bump when a cached proxy of the same key would come out differently.
+_PROXY_FORMAT = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class RepairSettings:
+    """Knobs of the proxy construction (see the module docstring).
+
+    Attributes:
+        spacing_m: winding-number grid spacing; None is the finer of ``max_spacing_m``
+            and the largest extent / ``extent_divisions``.
+        max_spacing_m: coarsest default spacing (1 mm).
+        extent_divisions: the default spacing is at most the largest extent over this.
+        max_nodes: grid nodes at most; the spacing grows to fit (bounds time and memory).
+        max_faces: a closed mesh with more faces than this is remeshed too, so that the
+            SDF build, the decomposition and the simulator get a bounded mesh.
+        target_faces: the remeshed proxy is decimated to at most this many faces.
+        distance_samples: points sampled on each surface for the proxy-to-source distances.
+    """
+
+    spacing_m: float | None = None
+    max_spacing_m: float = 1e-3
+    extent_divisions: int = 128
+    max_nodes: int = 8_000_000
+    max_faces: int = 200_000
+    target_faces: int = 40_000
+    distance_samples: int = 20_000
+
+    def spacing_for(self, extents: np.ndarray) -> float:
+        """Grid spacing (metres) for a box of the given (3,) extents."""
+        extents = np.asarray(extents, dtype=np.float64)
+        h = self.spacing_m if self.spacing_m is not None else min(
+            self.max_spacing_m, float(extents.max()) / self.extent_divisions
+        )
+        # nodes ~ prod(extent / h + 5): grow h until the box fits in max_nodes.
+        while np.prod(np.ceil(extents / h) + 5) > self.max_nodes:
+            h *= 1.1
+        return float(h)
+
+
+@dataclasses.dataclass
+class RepairResult:
+    """A watertight proxy and what was done to get it.
+
+    Attributes:
+        mesh: closed, outward-wound ``trimesh.Trimesh`` (the input's units).
+        report: JSON-safe dict: ``status`` ("closed" | "merged" | "remeshed"),
+            ``steps`` (operations applied, in order), ``reason`` (why the cheaper
+            rungs did not do), ``source_faces``, ``faces``, ``open_edges`` (of the
+            merged source), ``spacing_mm`` (remeshed only), ``hausdorff_mm``,
+            ``original_to_proxy_mm``, ``proxy_to_original_mm``, ``mean_distance_mm``,
+            ``buried_source_fraction``, ``exposed_original_to_proxy_mm`` (see
+            :func:`surface_distances_mm`; None for "closed": the proxy is the source),
+            ``volume_cm3``, ``seconds`` and ``cached``.
+    """
+
+    mesh: trimesh.Trimesh
+    report: dict
+
+    def summary(self, name: str) -> str:
+        """One line for the log: what was done and how far the proxy lies from the source."""
+        r = self.report
+        line = f"{name}: {r['status']}"
+        if r["steps"]:
+            line += f" ({', '.join(r['steps'])})"
+        if r.get("reason"):
+            line += f" because {r['reason']}"
+        if r.get("hausdorff_mm") is not None:
+            line += f"; proxy {r['faces']} faces, within {r['hausdorff_mm']:.2f} mm of the source (Hausdorff)"
+            if r.get("buried_source_fraction"):
+                line += (f", {r['exposed_original_to_proxy_mm']:.2f} mm but for the "
+                         f"{100 * r['buried_source_fraction']:.1f}% of the source buried inside")
+        return line + (" [cached]" if r.get("cached") else "")
+
+
+def _open_edges(mesh: trimesh.Trimesh) -> int:
+    return len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
+
+
+def clean_mesh(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[trimesh.Trimesh, list[str]]:
+    """Merge vertices by position and drop degenerate and duplicate faces.
+
+    Args:
+        mesh: any triangle mesh (not modified).
+        name: file or object name for error messages.
+
+    Returns:
+        The cleaned copy, and the names of the steps that changed something.
+
+    Raises:
+        MeshError: no faces, non-finite vertices, or no face with a non-zero area.
+    """
+    vertices = np.asarray(mesh.vertices)
+    if len(mesh.faces) == 0 or len(vertices) == 0:
+        raise MeshError(f"{name}: mesh has no triangles; expected a triangle mesh of a solid object")
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        raise MeshError(
+            f"{name}: {int(bad.sum())} of {len(vertices)} vertices are NaN or infinite "
+            f"(first at index {int(np.flatnonzero(bad)[0])}); expected finite coordinates"
+        )
+    out = trimesh.Trimesh(vertices=vertices.copy(), faces=np.asarray(mesh.faces).copy(), process=False)
+    steps = []
+    n_vertices = len(out.vertices)
+    # merge_tex / merge_norm: ignore UV and normal attributes, so seams close.
+    out.merge_vertices(merge_tex=True, merge_norm=True)
+    if len(out.vertices) < n_vertices:
+        steps.append(f"merged {n_vertices - len(out.vertices)} duplicate vertices")
+    n_faces = len(out.faces)
+    out.update_faces(out.nondegenerate_faces())
+    out.update_faces(out.unique_faces())
+    out.remove_unreferenced_vertices()
+    if len(out.faces) < n_faces:
+        steps.append(f"dropped {n_faces - len(out.faces)} degenerate or duplicate faces")
+    if len(out.faces) == 0 or not out.area > 0:
+        raise MeshError(f"{name}: mesh has zero surface area ({n_faces} degenerate faces); expected a solid object")
+    return out, steps
+
+
+def _check_not_flat(mesh: trimesh.Trimesh, name: str) -> None:
+    centred = np.asarray(mesh.vertices) - np.asarray(mesh.vertices).mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False) if len(centred) >= 3 else np.zeros(3)
+    if len(sv) < 3 or not sv[2] > 1e-6 * sv[0]:
+        raise MeshError(
+            f"{name}: mesh is flat ({len(mesh.faces)} faces in one plane or line): it encloses no volume; "
+            f"expected a solid object"
+        )
+
+
+def _is_solid(mesh: trimesh.Trimesh) -> bool:
+    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+
+
+def _union_parts(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
+    """The union of a closed mesh's bodies, or None when they do not overlap."""
+    import manifold3d as m3
+
+    bodies = mesh.split(only_watertight=False)
+    if len(bodies) < 2:
+        return None
+    solids = [
+        m3.Manifold(m3.Mesh64(vert_properties=np.asarray(b.vertices, dtype=np.float64),
+                              tri_verts=np.asarray(b.faces, dtype=np.uint64)))
+        for b in bodies
+    ]
+    if any(s.status() != m3.Error.NoError or s.is_empty() for s in solids):
+        raise ValueError("a part is not a closed 2-manifold")
+    union = m3.Manifold.batch_boolean(solids, m3.OpType.Add)
+    if union.volume() >= (1.0 - 1e-6) * sum(b.volume for b in bodies):
+        return None  # disjoint (or nested-free) parts: the mesh is fine as it is
+    out = union.to_mesh64()
+    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=True)
+
+
+def _winding_number_proxy(
+    mesh: trimesh.Trimesh, settings: RepairSettings, name: str
+) -> tuple[trimesh.Trimesh, float, bool]:
+    """Marching cubes on the 0.5 level set of the winding number; returns (proxy, spacing, decimated)."""
+    import igl
+
+    lower, upper = mesh.bounds
+    h = settings.spacing_for(upper - lower)
+    lo = lower - 2.5 * h  # >= 2 empty layers on every side, so the level set closes
+    n = (np.ceil((upper + 2.5 * h - lo) / h).astype(np.int64) + 1)
+    V = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    F = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    axes = [lo[i] + h * np.arange(n[i]) for i in range(3)]
+    winding = np.empty(int(np.prod(n)), dtype=np.float64)
+    # z-slabs of ~1M nodes bound the query memory; S[x + nx * (y + ny * z)] is igl's order.
+    slab = max(1, int(1_000_000 // (n[0] * n[1])))
+    yy, xx = np.meshgrid(axes[1], axes[0], indexing="ij")
+    for z0 in range(0, n[2], slab):
+        zs = axes[2][z0 : z0 + slab]
+        q = np.empty((len(zs), n[1], n[0], 3))
+        q[..., 0], q[..., 1], q[..., 2] = xx, yy, zs[:, None, None]
+        start = z0 * n[0] * n[1]
+        winding[start : start + q[..., 0].size] = igl.fast_winding_number(V, F, q.reshape(-1, 3))
+    if not (winding > 0.5).any():
+        raise MeshError(
+            f"{name}: mesh encloses no volume (its generalized winding number stays below 0.5 everywhere: "
+            f"an open or flat sheet); expected a solid object"
+        )
+    zz, yy3, xx3 = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+    nodes = np.stack([xx3.ravel(), yy3.ravel(), zz.ravel()], axis=1)
+    del zz, yy3, xx3
+    verts, faces, _ = igl.marching_cubes(winding, nodes, int(n[0]), int(n[1]), int(n[2]), 0.5)
+    del nodes
+    proxy = trimesh.Trimesh(verts, faces, process=True)
+    if proxy.volume < 0:
+        proxy.invert()
+    decimated = False
+    if len(proxy.faces) > settings.target_faces:
+        U, G, _, _ = igl.decimate(np.asfortranarray(proxy.vertices), np.asfortranarray(proxy.faces, dtype=np.int32),
+                                  settings.target_faces)
+        smaller = trimesh.Trimesh(U, G, process=True)
+        if _is_solid(smaller):  # edge collapses can pinch: keep the full proxy then
+            proxy, decimated = smaller, True
+    trimesh.repair.fix_normals(proxy, multibody=True)
+    if not _is_solid(proxy):
+        raise MeshError(f"{name}: the winding-number proxy is not a closed solid (volume {proxy.volume:.3g})")
+    return proxy, h, decimated
+
+
+def surface_distances_mm(
+    source: trimesh.Trimesh, proxy: trimesh.Trimesh, n: int = 20_000, seed: int = 0, buried_mm: float = 0.5
+) -> dict:
+    """Two-sided distances between a source surface and its closed proxy, from ``n``
+    area-uniform samples on each.
+
+    Args:
+        source: the (cleaned) source mesh.
+        proxy: the closed proxy.
+        n: samples per surface.
+        seed: sampling seed.
+        buried_mm: source samples deeper than this inside the proxy count as buried
+            (surface inside the solid, e.g. where two parts overlap).
+
+    Returns:
+        ``original_to_proxy_mm`` and ``proxy_to_original_mm`` (largest sampled
+        distances), ``hausdorff_mm`` (the larger), ``mean_distance_mm`` (over both
+        samples), ``buried_source_fraction`` and ``exposed_original_to_proxy_mm`` (the
+        largest distance over the source samples that are not buried).
+    """
+    import igl
+
+    from effgrasp.objects.surface import sample_surface
+
+    def arrays(m: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+        return np.ascontiguousarray(m.vertices, dtype=np.float64), np.ascontiguousarray(m.faces, dtype=np.int64)
+
+    on_source, _ = sample_surface(source, n, seed)
+    signed = 1000.0 * igl.signed_distance(on_source, *arrays(proxy))[0]  # proxy is closed: signs are exact
+    on_proxy, _ = sample_surface(proxy, n, seed)
+    d2, _, _ = igl.point_mesh_squared_distance(on_proxy, *arrays(source))
+    backward = 1000.0 * np.sqrt(np.maximum(d2, 0.0))
+    forward = np.abs(signed)
+    buried = signed < -buried_mm
+    return {
+        "original_to_proxy_mm": float(forward.max()),
+        "proxy_to_original_mm": float(backward.max()),
+        "hausdorff_mm": float(max(forward.max(), backward.max())),
+        "mean_distance_mm": float(np.concatenate([forward, backward]).mean()),
+        "buried_source_fraction": float(buried.mean()),
+        "exposed_original_to_proxy_mm": float(forward[~buried].max()) if (~buried).any() else 0.0,
+    }
+
+
+def _cache_key(mesh: trimesh.Trimesh, settings: RepairSettings) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    h.update(f"{dataclasses.astuple(settings)!r}|{_PROXY_FORMAT}".encode())
+    return h.hexdigest()[:32]
+
+
+def _read_cached(path: Path) -> RepairResult | None:
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as data:
+            if int(data["format"]) != _PROXY_FORMAT:
+                return None
+            report = json.loads(str(data["report"]))
+            mesh = trimesh.Trimesh(np.array(data["vertices"]), np.array(data["faces"]), process=False)
+    except (OSError, KeyError, ValueError, EOFError):
+        return None  # unreadable cache files are rebuilt, never an error
+    return RepairResult(mesh, {**report, "cached": True})
+
+
+def _write_cached(path: Path, result: RepairResult) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        buf = io.BytesIO()
+        np.savez(buf, vertices=np.asarray(result.mesh.vertices), faces=np.asarray(result.mesh.faces),
+                 report=json.dumps(result.report), format=_PROXY_FORMAT)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(buf.getvalue())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError as exc:  # a read-only or full cache costs time, not correctness
+        log.warning("could not cache the proxy mesh at %s: %s", path, exc)
+
+
+def repair_mesh(
+    mesh: trimesh.Trimesh,
+    name: str = "mesh",
+    settings: RepairSettings | None = None,
+    cache_dir: str | os.PathLike[str] | None = None,
+) -> RepairResult:
+    """A closed, outward-wound proxy of ``mesh`` and a report of what was done.
+
+    Args:
+        mesh: any triangle mesh in metres (already scaled); not modified.
+        name: file or object name for the log and error messages.
+        settings: proxy knobs; default :class:`RepairSettings`.
+        cache_dir: where remeshed and united proxies are cached (under ``proxy/``);
+            None computes them every time.
+
+    Returns:
+        :class:`RepairResult`; ``result.mesh`` is watertight, winding-consistent and
+        has a positive volume.
+
+    Raises:
+        MeshError: no triangles, non-finite vertices, zero area, or no volume (flat,
+            a lone triangle, an open sheet).
+    """
+    settings = settings or RepairSettings()
+    start = time.perf_counter()
+    source_faces = len(mesh.faces)
+    cleaned, clean_steps = clean_mesh(mesh, name)
+    _check_not_flat(cleaned, name)
+    report: dict = {"status": "closed", "steps": [], "reason": None, "source_faces": source_faces,
+                    "open_edges": 0, "spacing_mm": None, "hausdorff_mm": None, "original_to_proxy_mm": None,
+                    "proxy_to_original_mm": None, "mean_distance_mm": None, "buried_source_fraction": None,
+                    "exposed_original_to_proxy_mm": None, "cached": False}
+
+    cache_file = None
+    if cache_dir is not None:
+        cache_file = Path(cache_dir) / "proxy" / f"{_cache_key(mesh, settings)}.npz"
+        cached = _read_cached(cache_file)
+        if cached is not None:
+            return cached
+
+    proxy = None
+    if source_faces > settings.max_faces:
+        report["reason"] = f"it has {source_faces} faces (more than max_faces={settings.max_faces})"
+    else:
+        # The source itself when it is closed (procedural shapes must stay as they are:
+        # merging their vertices could fuse coincident seams), else the cleaned copy.
+        candidate = mesh.copy() if mesh.is_watertight else cleaned.copy()
+        steps = [] if mesh.is_watertight else list(clean_steps)
+        if not candidate.is_watertight:
+            # Triangle and quad holes only (no fans): those fills are exact for planar
+            # holes; anything larger goes to the winding-number remesh.
+            faces_before = len(candidate.faces)
+            trimesh.repair.fill_holes(candidate, use_fan=False)
+            if candidate.is_watertight:
+                steps.append(f"filled {len(candidate.faces) - faces_before} triangle or quad holes")
+        if candidate.is_watertight:
+            consistent = candidate.is_winding_consistent and candidate.volume > 0
+            trimesh.repair.fix_normals(candidate, multibody=True)
+            if not consistent:
+                steps.append("fixed the winding")
+        if _is_solid(candidate):
+            try:
+                united = _union_parts(candidate)
+            except ValueError as exc:
+                report["reason"] = f"its parts could not be united ({exc})"
+            else:
+                if united is not None and _is_solid(united):
+                    candidate = united
+                    steps.append("united overlapping parts")
+                proxy = candidate
+                report.update(status="merged" if steps else "closed", steps=steps)
+        else:
+            report["open_edges"] = _open_edges(cleaned)
+            report["reason"] = (
+                f"it has {report['open_edges']} open or non-manifold edges after merging vertices by position"
+            )
+    if proxy is None:
+        proxy, spacing, decimated = _winding_number_proxy(cleaned, settings, name)
+        report.update(status="remeshed", steps=clean_steps + [f"winding-number remesh at {1000 * spacing:.2f} mm"],
+                      spacing_mm=1000.0 * spacing)
+        if decimated:
+            report["steps"].append(f"decimated to {len(proxy.faces)} faces")
+    if report["status"] != "closed":
+        buried_mm = max(0.5, report["spacing_mm"] or 0.0)
+        report.update(surface_distances_mm(cleaned, proxy, settings.distance_samples, buried_mm=buried_mm))
+    report.update(faces=len(proxy.faces), volume_cm3=float(proxy.volume) * 1e6,
+                  seconds=time.perf_counter() - start)
+    result = RepairResult(proxy, report)
+    if cache_file is not None and (report["status"] == "remeshed" or "united overlapping parts" in report["steps"]):
+        _write_cached(cache_file, result)
+    return result

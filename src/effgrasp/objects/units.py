@@ -1,0 +1,83 @@
+"""Is this object the size of something a hand holds? A check of units and scale.
+
+Meshes come in millimetres, centimetres, inches or metres, and nothing in the file says
+which. An object whose largest extent (after ``scale``) is under 1 cm or over 50 cm is
+almost surely in the wrong units; :func:`check_extent` says so with the likely fix.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from effgrasp.errors import MeshError
+
+__all__ = ["MAX_EXTENT_M", "MIN_EXTENT_M", "SIZE_CHECKS", "check_extent", "size_hint"]
+
+log = logging.getLogger(__name__)
+
+MIN_EXTENT_M = 0.01
+MAX_EXTENT_M = 0.50
+SIZE_CHECKS = ("warn", "error", "off")
+
+# Unit factors to metres, tried in this order; the first that brings the extent to a
+# hand-held size (2-30 cm) is the suggestion.
+_UNITS = (("millimetres", 1e-3), ("centimetres", 1e-2), ("inches", 0.0254), ("decimetres", 0.1))
+
+
+def _fmt_length(metres: float) -> str:
+    if metres >= 1.0:
+        return f"{metres:.3g} m"
+    if metres >= 0.01:
+        return f"{100 * metres:.3g} cm"
+    return f"{1000 * metres:.3g} mm"
+
+
+def size_hint(extent_m: float, scale: float) -> str | None:
+    """The likely fix for an object of largest extent ``extent_m`` at ``scale``, or None if it is sized well."""
+    if MIN_EXTENT_M <= extent_m <= MAX_EXTENT_M:
+        return None
+    source = extent_m / scale  # the file's own units
+    if extent_m > MAX_EXTENT_M:
+        for unit, factor in _UNITS:
+            if 0.02 <= source * factor <= 0.30:
+                return f"is the mesh in {unit}? try object_scale={_round(factor)}"
+        return f"try object_scale={_round(0.1 / source)} for a 10 cm object"
+    if scale != 1.0 and 0.02 <= source <= 0.30:
+        return "is the mesh in metres already? try object_scale=1"
+    return f"try object_scale={_round(scale * 0.1 / extent_m)} for a 10 cm object"
+
+
+def _round(x: float) -> str:
+    return f"{x:.3g}" if x < 1e-3 or x >= 1e4 else f"{float(f'{x:.3g}'):g}"
+
+
+def check_extent(extent_m: float, name: str, scale: float = 1.0, mode: str = "warn") -> str | None:
+    """Warn (or raise) when an object's largest extent is outside [1 cm, 50 cm].
+
+    Args:
+        extent_m: largest extent after scaling, metres.
+        name: file or object name for the message.
+        scale: the scale that was applied (for the suggested fix).
+        mode: "warn" logs a warning, "error" raises, "off" checks nothing.
+
+    Returns:
+        The message, or None when the size is plausible (or the check is off).
+
+    Raises:
+        MeshError: ``mode="error"`` and the size is implausible.
+        ValueError: an unknown ``mode``.
+    """
+    if mode not in SIZE_CHECKS:
+        raise ValueError(f"size_check must be one of {SIZE_CHECKS}, got {mode!r}")
+    if mode == "off" or not math.isfinite(extent_m):
+        return None
+    hint = size_hint(extent_m, scale)
+    if hint is None:
+        return None
+    message = (f"{name}: largest extent {_fmt_length(extent_m)} at scale {scale:g} is outside "
+               f"{_fmt_length(MIN_EXTENT_M)}-{_fmt_length(MAX_EXTENT_M)}: {hint}")
+    if mode == "error":
+        raise MeshError(message)
+    log.warning("%s", message)
+    return message
