@@ -27,6 +27,10 @@ __all__ = ["GraspEvaluator", "default_workers", "evaluate", "iter_rows", "write_
 
 _WORKER: GraspEvaluator | None = None
 
+# What the metrics JSON says, per object, about how its mesh was made watertight.
+_REPAIR_KEYS = ("status", "steps", "reason", "source_faces", "faces", "spacing_mm", "hausdorff_mm",
+                "exposed_original_to_proxy_mm", "buried_source_fraction", "extent_m", "size_warning")
+
 
 def default_workers() -> int:
     """All cores this process may use."""
@@ -77,6 +81,7 @@ class GraspEvaluator:
             )
             self.world.register_object(key, obj.mesh)
             points = obj.points.numpy().astype(np.float64)
+            repair = {k: obj.repair.get(k) for k in _REPAIR_KEYS}
 
             def sdf(p: np.ndarray) -> np.ndarray:
                 with torch.no_grad():
@@ -86,7 +91,7 @@ class GraspEvaluator:
                         .astype(np.float64)
                     )
 
-            self._objects[key] = (key, points, sdf)
+            self._objects[key] = (key, points, sdf, repair)
         return self._objects[key]
 
     def run(self, entry: dict, state: np.ndarray) -> dict:
@@ -102,7 +107,8 @@ class GraspEvaluator:
             "error": None,
         }
         try:
-            key, points, sdf = self._object(entry)
+            key, points, sdf, repair = self._object(entry)
+            result["object_repair"] = repair
             outcome = self.world.run_grasp(state, key)
             pen = self.geometry.penetration(outcome.link_frames, points, sdf)
             result["pen_mm"] = 1000.0 * pen["pen_m"]
@@ -269,7 +275,8 @@ def evaluate(
     )
     if per_grasp:
         metrics["per_grasp"] = [
-            {"index": i, "object": objects[int(index[i])]["name"], **_clean(r)}
+            {"index": i, "object": objects[int(index[i])]["name"],
+             **_clean({k: v for k, v in r.items() if k != "object_repair"})}
             for i, r in enumerate(rows)
         ]
     return metrics

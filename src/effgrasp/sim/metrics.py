@@ -68,7 +68,8 @@ def aggregate(
 
     Returns:
         {"suc6", "suc1" (percent), "pen_mm", "div" (rad), "div_objects", "n", "errors",
-        "objects": [per-object rows with the same keys plus "name"]}.
+        "objects": [per-object rows with the same keys plus "name", "index" and "repair"
+        (the mesh repair report: status closed/merged/remeshed, steps, hausdorff_mm, ...)]}.
     """
     q = np.asarray(states, dtype=np.float64)[:, 9:]
     idx = np.asarray(object_index)
@@ -80,6 +81,8 @@ def aggregate(
             continue
         row = {"name": entry["name"], "index": k}
         row.update(_summary([rows[i] for i in sel], q[sel], idx[sel]))
+        # How the object's mesh was made watertight (None when it failed to load).
+        row["repair"] = next((rows[i]["object_repair"] for i in sel if rows[i].get("object_repair")), None)
         per_object.append(row)
     out["objects"] = per_object
     return out
