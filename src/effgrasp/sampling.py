@@ -10,6 +10,7 @@ LightningModules, the CLIs and the callbacks all call this.
 
 from __future__ import annotations
 
+import numbers
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -17,7 +18,8 @@ from typing import Callable
 import torch
 
 from .energy import PhysicsEnergy, SamplerSpaceEnergy, to_canonical_states
-from .flow import GaussianDiffusion, LinearPath, sample_ode
+from .errors import ConfigError
+from .flow import METHODS, GaussianDiffusion, LinearPath, sample_ode
 from .hand.normalization import denormalize, normalize
 from .hand.rotation import random_rotation_matrix
 
@@ -69,12 +71,16 @@ class GraspSampler:
                  path: LinearPath | None = None, diffusion: GaussianDiffusion | None = None, nfe: int = 100,
                  method: str = "euler", joint_limits: torch.Tensor | None = None) -> None:
         if kind not in KINDS:
-            raise ValueError(f"sampler kind must be one of {KINDS}, got {kind!r}")
+            raise ConfigError(f"sampler kind must be one of {KINDS}, got {kind!r}")
         if rotation not in ("state", "object"):
-            raise ValueError(f"rotation must be 'state' or 'object', got {rotation!r}")
+            raise ConfigError(f"rotation must be 'state' or 'object', got {rotation!r}")
+        if isinstance(nfe, bool) or not isinstance(nfe, numbers.Real) or int(nfe) != nfe or nfe < 1:
+            raise ConfigError(f"nfe must be an integer >= 1, got {nfe!r}")
+        if kind == "flow" and method not in METHODS:
+            raise ConfigError(f"method must be one of {METHODS} for a flow model, got {method!r}")
         dim = 33 if rotation == "state" else 27
         if net.d_x != dim or lower.shape != (dim,) or upper.shape != (dim,):
-            raise ValueError(f"rotation={rotation!r} needs D = {dim}; the network has D = {net.d_x} and the bounds "
+            raise ConfigError(f"rotation={rotation!r} needs D = {dim}; the network has D = {net.d_x} and the bounds "
                              f"{tuple(lower.shape)}")
         self.net, self.lower, self.upper = net, lower, upper
         self.rotation, self.kind = rotation, kind
@@ -127,14 +133,14 @@ class GraspSampler:
             ValueError: bad n / nfe, a guidance without hand/obj, points not (P, 3).
         """
         if int(n) < 1:
-            raise ValueError(f"n (grasps) must be >= 1, got {n}")
+            raise ConfigError(f"n (grasps) must be >= 1, got {n}")
         if points.dim() != 2 or points.shape[-1] != 3:
             raise ValueError(f"points must be (P, 3), got {tuple(points.shape)}")
         if guidance is not None and (hand is None or obj is None):
             raise ValueError("guided sampling needs the hand and the object model (hand=..., obj=...)")
         steps = int(nfe if nfe is not None else self.nfe)
         if steps < 1:
-            raise ValueError(f"nfe must be >= 1, got {steps}")
+            raise ConfigError(f"nfe must be >= 1, got {steps}")
         device = next(self.net.parameters()).device
         points = points.to(device)
         normals = normals.to(device) if normals is not None else None

@@ -7,6 +7,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from ..errors import ConfigError
+
 __all__ = ["CONF_DIR", "conf_dir", "register_resolvers", "find_last_checkpoint"]
 
 
@@ -23,7 +25,7 @@ CONF_DIR = conf_dir()
 
 def _state_dim(rotation: str) -> int:
     if rotation not in ("state", "object"):
-        raise ValueError(f"data.rotation must be 'state' or 'object', got {rotation!r}")
+        raise ConfigError(f"data.rotation must be 'state' or 'object', got {rotation!r}")
     return 33 if rotation == "state" else 27
 
 

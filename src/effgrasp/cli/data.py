@@ -18,6 +18,8 @@ from pathlib import Path
 
 import torch
 
+from .errors import OneLineArgumentParser, report
+
 __all__ = ["main", "build_parser", "inspect_dataset", "export_dataset"]
 
 DATASETS = {
@@ -31,7 +33,7 @@ DATASETS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="effgrasp-data", description="Build, inspect and export grasp datasets.")
+    parser = OneLineArgumentParser(prog="effgrasp-data", description="Build, inspect and export grasp datasets.")
     sub = parser.add_subparsers(dest="command", required=True)
     synth = sub.add_parser("synth", help="build (or resume) the synthetic dataset")
     synth.add_argument("--out", required=True, help="dataset folder (resumes an interrupted build there)")
@@ -150,9 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             path = export_dataset(args.dir, args.out, args.dataset, args.split, args.limit, args.per_object)
             print(f"wrote {path}")
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"effgrasp-data: error: {exc}", file=sys.stderr)
-        return 2
+    except (FileNotFoundError, ValueError) as exc:  # InputError (bad files, settings) included
+        return report("effgrasp-data", exc)
     return 0
 
 

@@ -1,19 +1,42 @@
-"""User-facing errors of the CLIs: one line on stderr, exit status 2, no traceback."""
+"""User-facing errors of the CLIs: one line on stderr, exit status 2, no traceback.
+
+What counts as the user's problem: `UserError` (raised by the CLIs themselves),
+`effgrasp.errors.InputError` (bad files and settings found by the library: `MeshError`,
+`ConfigError`) and `FileNotFoundError`. Everything else is a bug and keeps its traceback.
+"""
 
 from __future__ import annotations
 
+import argparse
 import sys
+from typing import NoReturn
 
-__all__ = ["UserError", "fail", "unwrap_instantiation_error"]
+from ..errors import InputError
+
+__all__ = ["USER_ERRORS", "OneLineArgumentParser", "UserError", "fail", "one_line", "report",
+           "unwrap_instantiation_error"]
 
 
 class UserError(Exception):
     """A problem the user can fix (missing file, bad option); printed as one line."""
 
 
+USER_ERRORS: tuple[type[BaseException], ...] = (UserError, InputError, FileNotFoundError)
+"""The exceptions a CLI reports with `fail` (one line, exit 2) instead of a traceback."""
+
+
+def one_line(exc: BaseException | str) -> str:
+    """The message of `exc` on one line (runs of whitespace and newlines become one space);
+    the exception's class name when it has no message."""
+    text = " ".join(str(exc).split())
+    if not text and isinstance(exc, BaseException):
+        text = type(exc).__name__
+    return text
+
+
 def unwrap_instantiation_error(exc: BaseException) -> BaseException:
     """Hydra wraps errors raised while building objects; surface the original as a UserError
-    when it is a user problem (missing data, bad value), else return it unchanged."""
+    (one line) when it is a user problem (missing data, bad value), else return it unchanged."""
     from hydra.errors import InstantiationException
     from omegaconf.errors import OmegaConfBaseException
 
@@ -22,14 +45,27 @@ def unwrap_instantiation_error(exc: BaseException) -> BaseException:
         inner = inner.__cause__
     if isinstance(inner, UserError):
         return inner
-    if isinstance(inner, (FileNotFoundError, ValueError, OmegaConfBaseException)):
-        return UserError(str(inner).strip().splitlines()[0] if str(inner).strip() else repr(inner))
+    if isinstance(inner, (InputError, FileNotFoundError, ValueError, OmegaConfBaseException)):
+        return UserError(one_line(inner) or repr(inner))
     if isinstance(exc, InstantiationException):
-        return UserError(str(exc).strip().splitlines()[0])
+        return UserError(one_line(exc))
     return exc
 
 
-def fail(prog: str, exc: BaseException) -> None:
-    """Print `prog: error: message` and exit 2."""
-    print(f"{prog}: error: {exc}", file=sys.stderr)
-    raise SystemExit(2)
+def report(prog: str, exc: BaseException | str) -> int:
+    """Print `prog: error: message` (one line) on stderr; returns the exit status 2."""
+    print(f"{prog}: error: {one_line(exc)}", file=sys.stderr, flush=True)
+    return 2
+
+
+def fail(prog: str, exc: BaseException | str) -> NoReturn:
+    """Print `prog: error: message` (one line) on stderr and exit 2."""
+    raise SystemExit(report(prog, exc))
+
+
+class OneLineArgumentParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr (exit status 2), naming
+    `--help` instead of printing the usage block. Subparsers inherit the class."""
+
+    def error(self, message: str) -> NoReturn:
+        fail(self.prog, f"{message} (see {self.prog} --help)")

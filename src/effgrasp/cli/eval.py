@@ -12,12 +12,14 @@ import ast
 import sys
 from collections.abc import Sequence
 
+from .errors import OneLineArgumentParser, fail, report
+
 __all__ = ["build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of effgrasp-eval."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineArgumentParser(
         prog="effgrasp-eval",
         description="Simulate grasps in pybullet: Suc.6, Suc.1, Pen (mm), Div.",
     )
@@ -52,12 +54,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _protocol(overrides: Sequence[str]):
+    """The SimProtocol with the `--set` overrides; a bad one ends the run (one line, exit 2)."""
     from effgrasp.sim import SimProtocol
 
     values = {}
     for item in overrides:
         if "=" not in item:
-            raise SystemExit(f"effgrasp-eval: --set expects FIELD=VALUE, got {item!r}")
+            fail("effgrasp-eval", f"--set expects FIELD=VALUE, got {item!r}")
         key, raw = item.split("=", 1)
         try:
             values[key.strip()] = ast.literal_eval(raw)
@@ -66,7 +69,7 @@ def _protocol(overrides: Sequence[str]):
     try:
         return SimProtocol().replace(**values) if values else SimProtocol()
     except (TypeError, ValueError) as exc:
-        raise SystemExit(f"effgrasp-eval: bad --set: {exc}") from exc
+        fail("effgrasp-eval", f"bad --set: {exc}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -84,9 +87,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             per_grasp=args.per_grasp,
             progress=not args.no_progress,
         )
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"effgrasp-eval: {exc}", file=sys.stderr)
-        return 2
+    except (FileNotFoundError, ValueError) as exc:  # InputError (bad grasp file) included
+        return report("effgrasp-eval", exc)
     write_json(metrics, args.out)
     for line in iter_rows(metrics):
         print(line)

@@ -14,8 +14,9 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
+from ..errors import ConfigError, InputError, MeshError
 from .config import CONF_DIR, register_resolvers
-from .errors import UserError, fail, unwrap_instantiation_error
+from .errors import USER_ERRORS, UserError, fail, one_line, unwrap_instantiation_error
 
 __all__ = ["main", "sample"]
 
@@ -30,7 +31,10 @@ def _objects(cfg: DictConfig) -> tuple[list[dict], object]:
         path = Path(str(cfg.object)).expanduser()
         if not path.is_file():
             raise UserError(f"object={path}: no such mesh file")
-        return [{"name": path.stem, "mesh_path": str(path.resolve()), "scale": float(cfg.object_scale)}], None
+        scale = cfg.object_scale
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < float(scale) < float("inf"):
+            raise ConfigError(f"object_scale must be a finite number > 0 (metres per mesh unit), got {scale!r}")
+        return [{"name": path.stem, "mesh_path": str(path.resolve()), "scale": float(scale)}], None
     if cfg.get("data") is None:
         raise UserError("nothing to sample for: give object=MESH (and object_scale=S) or data=DATASET split=test")
     dm = hydra.utils.instantiate(cfg.data)
@@ -51,33 +55,94 @@ def _object_points(cfg: DictConfig, module) -> int:
     return int(n)
 
 
+def _count(cfg: DictConfig, key: str) -> int:
+    """`cfg[key]` as an integer >= 1, else a ConfigError naming the setting."""
+    value = cfg.get(key)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
+    return value
+
+
+def _build(section: str, cfg: DictConfig):
+    """`hydra.utils.instantiate(cfg[section])`; a bad setting becomes one line that starts
+    with the section (e.g. "energy: w_erf must be finite and >= 0 ..., got -1")."""
+    from hydra.errors import InstantiationException
+
+    try:
+        return hydra.utils.instantiate(cfg[section])
+    except Exception as exc:
+        inner = exc
+        while isinstance(inner, InstantiationException) and inner.__cause__ is not None:
+            inner = inner.__cause__
+        if isinstance(inner, InputError):  # a range check of the library: keep it an InputError
+            kind = ConfigError if isinstance(inner, ConfigError) else InputError
+            raise kind(f"{section}: {one_line(inner)}") from exc
+        error = unwrap_instantiation_error(exc)
+        if error is exc:
+            raise
+        raise UserError(f"{section}: {error}") from exc
+
+
+def _check_guidance(factory) -> None:
+    """Build the guidance partial once with a stand-in energy, so that its settings are
+    checked (e.g. guidance.tau=0) before a checkpoint is loaded or a grasp is sampled."""
+    if not callable(factory):
+        raise ConfigError(f"guidance must build a guidance object (a _partial_: true config), got {factory!r}")
+    try:
+        factory(lambda x: x.new_zeros(x.shape[:-1]))
+    except InputError as exc:
+        raise ConfigError(f"guidance: {one_line(exc)}") from exc
+    except TypeError as exc:  # an unknown or missing argument, e.g. +guidance.foo=1
+        raise ConfigError(f"guidance: {one_line(exc)}") from exc
+
+
+def _load_object(load_object, entry: dict):
+    """`load_object(entry)`, with a bad mesh as one MeshError that names the file."""
+    where = entry.get("mesh_path") or f"object {entry.get('name')!r}"
+    try:
+        return load_object(entry, n_points=10240)
+    except (ValueError, OSError) as exc:  # InputError included; older loaders raise a bare ValueError
+        message = one_line(exc)
+        if str(where) not in message:
+            message = f"{where}: {message}"
+        if isinstance(exc, InputError) and message == str(exc):
+            raise
+        raise (ConfigError if isinstance(exc, ConfigError) else MeshError)(message) from exc
+
+
 def sample(cfg: DictConfig) -> dict:
-    """Sample `cfg.n` grasps per object; returns the summary written beside the grasp file."""
+    """Sample `cfg.n` grasps per object; returns the summary written beside the grasp file.
+
+    Raises:
+        UserError, InputError (ConfigError, MeshError), FileNotFoundError: a problem with
+        the settings or input files; the message is meant to be printed as one line.
+    """
     from effgrasp.hand import ShadowHand
     from effgrasp.io.grasps import load_object, save_grasps
     from effgrasp.modules import load_module
 
-    if int(cfg.n) < 1 or int(cfg.nfe) < 1:
-        raise UserError(f"n and nfe must be >= 1, got n={cfg.n}, nfe={cfg.nfe}")
+    n, nfe = _count(cfg, "n"), _count(cfg, "nfe")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserError("device=cuda but no CUDA device is available; use device=cpu")
     ckpt = Path(str(cfg.ckpt_path)).expanduser()
+    guidance = _build("guidance", cfg) if cfg.get("guidance") is not None else None
+    energy = _build("energy", cfg)
+    if guidance is not None:
+        _check_guidance(guidance)
     try:
         module = load_module(ckpt, map_location=cfg.device).to(cfg.device)
         entries, dm = _objects(cfg)
-        guidance = hydra.utils.instantiate(cfg.guidance) if cfg.get("guidance") is not None else None
-        energy = hydra.utils.instantiate(cfg.energy)
     except Exception as exc:
         raise unwrap_instantiation_error(exc) from exc
     n_points = _object_points(cfg, module)
+    sampler = module.sampler(nfe=nfe, method=cfg.method)
     hand = ShadowHand(device=cfg.device, n_surface_points=int(cfg.n_surface_points), urdf_path=cfg.hand_urdf)
-    sampler = module.sampler(nfe=int(cfg.nfe), method=cfg.method)
     states, index, seconds, terms = [], [], 0.0, {"total": [], "erf": [], "spf": [], "srf": []}
     first_traj = None
     from tqdm.auto import tqdm
 
     for k, entry in enumerate(tqdm(entries, desc="sampling", unit="object", disable=len(entries) < 2)):
-        obj = load_object(entry, n_points=10240).to(cfg.device)
+        obj = _load_object(load_object, entry).to(cfg.device)
         if dm is not None:
             points, normals = dm.object_points(entry["name"], entry["scale"], n=n_points, seed=cfg.seed)
         else:
@@ -85,13 +150,13 @@ def sample(cfg: DictConfig) -> dict:
             points, normals = obj.points[pick[:n_points]], obj.normals[pick[:n_points]]
         gen = torch.Generator(device=cfg.device).manual_seed(int(cfg.seed) * 1009 + k)
         keep_traj = cfg.rerun is not None and k == 0
-        res = sampler.sample(points, normals, int(cfg.n), guidance=guidance, hand=hand, obj=obj, energy=energy,
+        res = sampler.sample(points, normals, n, guidance=guidance, hand=hand, obj=obj, energy=energy,
                              generator=gen, return_trajectory=keep_traj)
         e = energy(hand, obj, res.states)
         for name in terms:
             terms[name].append(getattr(e, name).cpu())
         states.append(res.states.cpu())
-        index.append(torch.full((int(cfg.n),), k, dtype=torch.long))
+        index.append(torch.full((n,), k, dtype=torch.long))
         seconds += res.seconds
         if keep_traj:
             first_traj = (sampler.trajectory_states(res).cpu(), obj)
@@ -101,7 +166,7 @@ def sample(cfg: DictConfig) -> dict:
             {"target": cfg.guidance._target_, **{k: v for k, v in dict(cfg.guidance).items() if not k.startswith("_")}},
             "energy": energy.config(), "seed": int(cfg.seed), "object_points": n_points}
     save_grasps(out, torch.cat(states), torch.cat(index), entries, hand=hand.record(), **meta)
-    n_total = len(entries) * int(cfg.n)
+    n_total = len(entries) * n
     summary = {"grasps": str(out), "objects": len(entries), "n": n_total, "seconds": seconds,
                "ms_per_grasp": 1e3 * seconds / n_total, **meta,
                "energy": {name: {"mean": float(torch.cat(v).mean()), "median": float(torch.cat(v).median())}
@@ -152,7 +217,7 @@ def _print(summary: dict) -> None:
 def _hydra_main(cfg: DictConfig) -> None:
     try:
         sample(cfg)
-    except UserError as exc:
+    except USER_ERRORS as exc:  # bad settings or input, wherever found: one line, exit 2
         fail("effgrasp-sample", exc)
 
 

@@ -21,7 +21,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from .config import CONF_DIR, find_last_checkpoint, register_resolvers
-from .errors import UserError, fail, unwrap_instantiation_error
+from .errors import USER_ERRORS, UserError, fail, unwrap_instantiation_error
 
 __all__ = ["main", "train", "resolve_checkpoint"]
 
@@ -183,7 +183,7 @@ def _print_summary(summary: dict) -> None:
 def _hydra_main(cfg: DictConfig) -> float | None:
     try:
         summary = train(cfg)
-    except UserError as exc:
+    except USER_ERRORS as exc:
         fail("effgrasp-train", exc)
     metric = cfg.get("optimized_metric")
     return summary["metrics"].get(metric) if metric else None

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 
 import torch
 
+from ..errors import ConfigError
 from . import terms
 
 __all__ = ["EnergyTerms", "PhysicsEnergy", "VARIANTS"]
@@ -34,6 +37,13 @@ class EnergyTerms:
         return {k: float(getattr(self, k).detach().float().mean()) for k in ("total", "erf", "spf", "srf")}
 
 
+def _is_number(value: object, ok) -> bool:
+    """`value` is a real number (not a bool or string) and `ok(float(value))`."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return False
+    return bool(ok(float(value)))
+
+
 class PhysicsEnergy:
     """The physics energy of grasps on an object, paper Sec. 2.2.
 
@@ -58,7 +68,9 @@ class PhysicsEnergy:
         spf_threshold: distance under which the original SPF counts a point, metres.
 
     Raises:
-        ValueError: unknown variant, negative weight, non-positive tau_self or top_k.
+        ConfigError: unknown variant, a negative or non-finite weight, non-positive
+            tau_self, top_k not an integer >= 1, negative spf_threshold (a ValueError
+            subclass; the message names the setting, the value and the range).
     """
 
     def __init__(
@@ -75,14 +87,16 @@ class PhysicsEnergy:
         spf_threshold: float = 0.02,
     ) -> None:
         if variant not in VARIANTS:
-            raise ValueError(f"energy variant must be one of {VARIANTS}, got {variant!r}")
+            raise ConfigError(f"energy variant must be one of {VARIANTS}, got {variant!r}")
         for name, w in (("w_erf", w_erf), ("w_spf", w_spf), ("w_srf", w_srf)):
-            if not w >= 0:
-                raise ValueError(f"{name} must be >= 0, got {w}")
-        if not tau_self > 0:
-            raise ValueError(f"tau_self must be > 0 (metres), got {tau_self}")
-        if int(top_k) < 1:
-            raise ValueError(f"top_k must be >= 1, got {top_k}")
+            if not _is_number(w, lambda x: 0.0 <= x < math.inf):
+                raise ConfigError(f"{name} must be finite and >= 0 (paper: 0.4), got {w!r}")
+        if not _is_number(tau_self, lambda x: 0.0 < x < math.inf):
+            raise ConfigError(f"tau_self must be finite and > 0 (metres, DGA: 0.02), got {tau_self!r}")
+        if isinstance(top_k, bool) or not isinstance(top_k, numbers.Integral) or top_k < 1:
+            raise ConfigError(f"top_k must be an integer >= 1 (default 20), got {top_k!r}")
+        if not _is_number(spf_threshold, lambda x: 0.0 <= x < math.inf):
+            raise ConfigError(f"spf_threshold must be finite and >= 0 (metres, default 0.02), got {spf_threshold!r}")
         self.w_erf, self.w_spf, self.w_srf = float(w_erf), float(w_spf), float(w_srf)
         self.variant = variant
         self.use_erf, self.use_spf, self.use_srf = bool(use_erf), bool(use_spf), bool(use_srf)

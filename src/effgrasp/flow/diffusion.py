@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 
+from ..errors import ConfigError
 from .gradient import GradientGuidance
 from .solvers import check_finite
 
@@ -56,7 +57,7 @@ class DiffusionResult:
 def respaced_timesteps(num_steps: int, steps: int) -> torch.Tensor:
     """`steps` evenly spaced indices of 0..num_steps-1 (both ends kept), ascending (S,) long."""
     if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= num_steps:
-        raise ValueError(f"steps must be an integer in [1, {num_steps}], got {steps!r}")
+        raise ConfigError(f"steps must be an integer in [1, {num_steps}], got {steps!r}")
     if steps == 1:
         return torch.tensor([num_steps - 1])
     return torch.linspace(0, num_steps - 1, steps, dtype=torch.float64).round().long()
@@ -77,11 +78,11 @@ class GaussianDiffusion:
     def __init__(self, num_steps: int = 100, beta_start: float = 1e-4, beta_end: float = 1e-2,
                  loss_type: str = "l1") -> None:
         if isinstance(num_steps, bool) or not isinstance(num_steps, int) or num_steps < 1:
-            raise ValueError(f"num_steps must be an integer >= 1, got {num_steps!r}")
+            raise ConfigError(f"num_steps must be an integer >= 1, got {num_steps!r}")
         if not 0.0 < beta_start <= beta_end < 1.0:
-            raise ValueError(f"need 0 < beta_start <= beta_end < 1, got {beta_start}, {beta_end}")
+            raise ConfigError(f"need 0 < beta_start <= beta_end < 1, got {beta_start}, {beta_end}")
         if loss_type not in LOSS_TYPES:
-            raise ValueError(f"loss_type must be one of {LOSS_TYPES}, got {loss_type!r}")
+            raise ConfigError(f"loss_type must be one of {LOSS_TYPES}, got {loss_type!r}")
         self.num_steps, self.loss_type = num_steps, loss_type
         self.betas = torch.linspace(beta_start, beta_end, num_steps, dtype=torch.float64)
         self.alphas_cumprod = torch.cumprod(1.0 - self.betas, dim=0)

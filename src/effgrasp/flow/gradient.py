@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 import torch
 
-from .guidance import GuidanceResult, Schedule, _check_range, resolve_schedule
+from .guidance import GuidanceResult, Schedule, _check_range, _finite_at_least, resolve_schedule
 from .path import LinearPath
 
 __all__ = ["GradientGuidance"]
@@ -42,12 +42,12 @@ class GradientGuidance:
         path: flow path for Eq. 11 (default `LinearPath(1e-5)`).
 
     Raises:
-        ValueError: scale < 0 or not finite.
+        ConfigError: scale < 0 or not finite, or an unknown schedule (ValueError subclasses).
     """
 
     def __init__(self, energy_fn: Callable[[torch.Tensor], torch.Tensor], scale: float = 1.0,
                  through_model: bool = True, schedule: Schedule = "linear", path: LinearPath | None = None) -> None:
-        _check_range("scale", scale, 0.0 <= float(scale) < float("inf"), "finite and >= 0")
+        _check_range("scale", scale, _finite_at_least(0.0), "finite and >= 0")
         self.energy_fn = energy_fn
         self.scale = float(scale)
         self.needs_model_grad = bool(through_model)

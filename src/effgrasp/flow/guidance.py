@@ -56,6 +56,7 @@ from typing import Protocol
 
 import torch
 
+from ..errors import ConfigError
 from .path import LinearPath
 
 __all__ = [
@@ -120,12 +121,28 @@ def resolve_schedule(schedule: Schedule) -> Callable[[torch.Tensor], torch.Tenso
         return torch.ones_like
     if schedule == "linear":
         return lambda t: 1.0 - t
-    raise ValueError(f"schedule must be one of {SCHEDULES} or a callable t -> weight, got {schedule!r}")
+    raise ConfigError(f"schedule must be one of {SCHEDULES} or a callable t -> weight, got {schedule!r}")
 
 
-def _check_range(name: str, value: float, ok: bool, allowed: str) -> None:
+def _check_range(name: str, value: object, ok: bool | Callable[[float], bool], allowed: str) -> None:
+    """Raise `ConfigError("<name> must be <allowed>, got <value>")` unless the value is in range.
+
+    `ok` is either the outcome of the test, or a test `float(value) -> bool`; with a test,
+    a value that is not a number (a string, None) fails it too instead of raising a bare
+    TypeError / ValueError from `float`.
+    """
+    if callable(ok):
+        try:
+            number = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            number = None
+        ok = number is not None and not isinstance(value, bool) and bool(ok(number))
     if not ok:
-        raise ValueError(f"{name} must be {allowed}, got {value!r}")
+        raise ConfigError(f"{name} must be {allowed}, got {value!r}")
+
+
+def _finite_at_least(low: float) -> Callable[[float], bool]:
+    return lambda x: low <= x < float("inf")
 
 
 class EnergyFieldGuidance:
@@ -145,7 +162,8 @@ class EnergyFieldGuidance:
         path: the probability path (for Eq. 11); default `LinearPath(1e-5)`.
 
     Raises:
-        ValueError: any argument outside its range (message names value and range).
+        ConfigError: any argument outside its range (message names value and range); a
+            ValueError subclass.
     """
 
     needs_model_grad = False
@@ -167,13 +185,13 @@ class EnergyFieldGuidance:
                      isinstance(num_proposals, numbers.Integral) and not isinstance(num_proposals, bool)
                      and num_proposals >= 1, "an integer >= 1")
         if not callable(sigma_local):
-            _check_range("sigma_local", sigma_local, 0.0 <= float(sigma_local) < float("inf"), "finite and >= 0")
-        _check_range("tau", tau, 0.0 < float(tau) < float("inf"), "finite and > 0 (e.g. 0.01..1)")
-        _check_range("scale", scale, 0.0 <= float(scale) < float("inf"), "finite and >= 0 (paper sweep 0..100)")
-        _check_range("eps", eps, 0.0 <= float(eps) < float("inf"), "finite and >= 0")
-        _check_range("t_max", t_max, 0.0 <= float(t_max) <= 1.0, "in [0, 1]")
+            _check_range("sigma_local", sigma_local, _finite_at_least(0.0), "finite and >= 0")
+        _check_range("tau", tau, lambda x: 0.0 < x < float("inf"), "finite and > 0 (e.g. 0.01..1)")
+        _check_range("scale", scale, _finite_at_least(0.0), "finite and >= 0 (paper sweep 0..100)")
+        _check_range("eps", eps, _finite_at_least(0.0), "finite and >= 0")
+        _check_range("t_max", t_max, lambda x: 0.0 <= x <= 1.0, "in [0, 1]")
         if max_norm is not None:
-            _check_range("max_norm", max_norm, 0.0 < float(max_norm), "> 0 or None")
+            _check_range("max_norm", max_norm, lambda x: 0.0 < x, "> 0 or None")
         self.energy_fn = energy_fn
         self.num_proposals = int(num_proposals)
         self.sigma_local = sigma_local if callable(sigma_local) else float(sigma_local)

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import torch
 
+from ..errors import ConfigError
+
 __all__ = ["LinearPath", "PathSample", "flow_matching_loss"]
 
 
@@ -71,7 +73,7 @@ class LinearPath:
 
     def __init__(self, sigma_min: float = 1e-5) -> None:
         if not 0.0 <= sigma_min < 1.0:
-            raise ValueError(f"sigma_min must be in [0, 1), got {sigma_min}")
+            raise ConfigError(f"sigma_min must be in [0, 1), got {sigma_min}")
         self.sigma_min = float(sigma_min)
 
     def alpha(self, t: torch.Tensor) -> torch.Tensor:

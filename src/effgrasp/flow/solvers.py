@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from ..errors import ConfigError
 from .errors import NonFiniteSampleError
 from .guidance import Guidance
 
@@ -61,9 +62,9 @@ def check_finite(x: torch.Tensor, step: int, t: float, source: str, detail: str 
 
 def _validate(x0: torch.Tensor, nfe: int, method: str) -> None:
     if isinstance(nfe, bool) or not isinstance(nfe, numbers.Integral) or nfe < 1:
-        raise ValueError(f"nfe must be an integer >= 1 (steps on the [0, 1] grid), got {nfe!r}")
+        raise ConfigError(f"nfe must be an integer >= 1 (steps on the [0, 1] grid), got {nfe!r}")
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise ConfigError(f"method must be one of {METHODS}, got {method!r}")
     if x0.dim() != 2:
         raise ValueError(f"x0 must be (B, D), got {tuple(x0.shape)}")
 

@@ -20,6 +20,7 @@ import lightning as L
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from ..errors import ConfigError, InputError
 from ..nets import ObjectConditionedNet
 from ..nets.config import EncoderConfig, NetConfig, UNetConfig
 from ..sampling import GraspSampler
@@ -56,9 +57,9 @@ class GraspGenerationModule(L.LightningModule):
                  seed: int = 0) -> None:
         super().__init__()
         if ema_decay is not None and not 0.0 < ema_decay < 1.0:
-            raise ValueError(f"ema_decay must be in (0, 1) or null, got {ema_decay}")
+            raise ConfigError(f"ema_decay must be in (0, 1) or null, got {ema_decay}")
         if int(nfe) < 1:
-            raise ValueError(f"nfe must be >= 1, got {nfe}")
+            raise ConfigError(f"nfe must be >= 1, got {nfe}")
         # The optimiser and scheduler partials stay out of hparams: checkpoints then load
         # with torch.load(weights_only=True), which Lightning uses when resuming.
         self.save_hyperparameters(logger=False, ignore=["net", "optimizer", "scheduler"])
@@ -183,13 +184,13 @@ def load_module(path: str | Path, map_location: str | torch.device = "cpu") -> G
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as exc:
-        raise ValueError(f"{path}: not a readable checkpoint ({exc})") from exc
+        raise InputError(f"{path}: not a readable checkpoint ({exc})") from exc
     meta = ckpt.get("effgrasp") if isinstance(ckpt, dict) else None
     if not meta or meta.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not an effgrasp checkpoint (no '{CHECKPOINT_FORMAT}' record)")
+        raise InputError(f"{path}: not an effgrasp checkpoint (no '{CHECKPOINT_FORMAT}' record)")
     classes = {"flow": FlowMatchingModule, "ddpm": DiffusionModule}
     if meta["kind"] not in classes:
-        raise ValueError(f"{path}: unknown model kind {meta['kind']!r}")
+        raise InputError(f"{path}: unknown model kind {meta['kind']!r}")
     cls = classes[meta["kind"]]
     hparams = {k: v for k, v in ckpt.get("hyper_parameters", {}).items() if k not in ("optimizer", "scheduler")}
     module = cls(net=net_from_config_dict(meta["net_config"]), **hparams)

@@ -8,6 +8,7 @@ from typing import Callable
 import torch
 import torch.nn.functional as F
 
+from ..errors import ConfigError
 from ..flow import GaussianDiffusion
 from ..nets import ObjectConditionedNet
 from .base import GraspGenerationModule
@@ -45,7 +46,7 @@ class DiffusionModule(GraspGenerationModule):
         if physics_weights is not None:
             unknown = set(physics_weights) - {"erf", "spf", "srf"}
             if unknown or any(w < 0 for w in physics_weights.values()):
-                raise ValueError(f"physics_weights takes non-negative 'erf', 'spf', 'srf', got {dict(physics_weights)}")
+                raise ConfigError(f"physics_weights takes non-negative 'erf', 'spf', 'srf', got {dict(physics_weights)}")
         self.physics_weights = dict(physics_weights) if physics_weights else None
         self._hand = None
 

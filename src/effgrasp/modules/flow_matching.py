@@ -7,6 +7,7 @@ from typing import Callable
 
 import torch
 
+from ..errors import ConfigError
 from ..flow import LinearPath, flow_matching_loss
 from ..nets import ObjectConditionedNet
 from .base import GraspGenerationModule
@@ -33,7 +34,7 @@ class FlowMatchingModule(GraspGenerationModule):
         super().__init__(net, optimizer=optimizer, scheduler=scheduler, ema_decay=ema_decay, nfe=nfe, method=method,
                          clamp_joints=clamp_joints, seed=seed)
         if loss_reduction not in ("sum", "mean"):
-            raise ValueError(f"loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
+            raise ConfigError(f"loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
         self.path = LinearPath(sigma_min)
 
     def loss(self, net: ObjectConditionedNet, batch: dict, generator: torch.Generator) -> torch.Tensor:
