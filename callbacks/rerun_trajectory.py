@@ -64,5 +64,5 @@ class RerunTrajectoryCallback(L.Callback):
                 sim_rows = rows[self.object_index * per: self.object_index * per + self.n_grasps]
             path = run_dir(trainer) / "rerun" / f"epoch{latest['epoch']:03d}_{variant}.rrd"
             times = torch.linspace(0.0, 1.0, traj.shape[0])
-            self.written.append(write_trajectory_recording(path, obj.mesh, hand, traj, energies, sim_rows,
+            self.written.append(write_trajectory_recording(path, obj.display_mesh, hand, traj, energies, sim_rows,
                                                            mode=self.mode, name=f"effgrasp-{variant}", times=times))

@@ -5,6 +5,7 @@
     effgrasp-data inspect data/synthetic
     effgrasp-data export data/synthetic --split test --limit 64 --out gt.pt   # then effgrasp-eval gt.pt
     effgrasp-data export /data/DexGraspNet --dataset dexgraspnet --split test --out gt.pt
+    effgrasp-data mesh can.obj --scale 0.001 --out can_repaired.obj   # what will be done to a mesh
 """
 
 from __future__ import annotations
@@ -48,6 +49,14 @@ def build_parser() -> argparse.ArgumentParser:
     inspect = sub.add_parser("inspect", help="counts, splits, yield and a per-family table")
     inspect.add_argument("dir")
     inspect.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic")
+    mesh = sub.add_parser("mesh", help="check a mesh before use: extents, closed or not, the repair, volume, "
+                                       "proxy-to-source distance")
+    mesh.add_argument("mesh", help="mesh file (.obj, .stl, .ply, .glb, .gltf, .off)")
+    mesh.add_argument("--scale", type=float, default=1.0, help="multiplies the file's vertices (to metres)")
+    mesh.add_argument("--out", default=None, help="also write the watertight proxy here (e.g. repaired.obj)")
+    mesh.add_argument("--size-check", choices=("warn", "error", "off"), default="warn",
+                      help="largest extent outside 1-50 cm: warn (default), error or off")
+    mesh.add_argument("--json", default=None, help="also write the report as JSON here")
     export = sub.add_parser("export", help="write a split's grasps as a grasp file (for effgrasp-eval / rerun)")
     export.add_argument("dir")
     export.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic")
@@ -149,6 +158,15 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps({k: manifest[k] for k in ("counts", "yield", "build_seconds_this_run")}, indent=1))
         elif args.command == "inspect":
             _print_inspect(inspect_dataset(args.dir, args.dataset))
+        elif args.command == "mesh":
+            from effgrasp.objects.check import check_mesh, format_check
+
+            info = check_mesh(args.mesh, scale=args.scale, out=args.out, size_check=args.size_check)
+            print("\n".join(format_check(info)))
+            if args.json:
+                from effgrasp.sim import write_json
+
+                write_json(info, args.json)
         else:
             path = export_dataset(args.dir, args.out, args.dataset, args.split, args.limit, args.per_object)
             print(f"wrote {path}")

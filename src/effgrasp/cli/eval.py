@@ -44,6 +44,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
+        "--size-check",
+        choices=("warn", "error", "off"),
+        default="warn",
+        help="objects whose largest extent is outside 1-50 cm (wrong units?): warn (default), "
+        "error (their grasps fail with the message) or off",
+    )
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -86,6 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             protocol=protocol,
             per_grasp=args.per_grasp,
             progress=not args.no_progress,
+            size_check=args.size_check,
         )
     except (FileNotFoundError, ValueError) as exc:  # InputError (bad grasp file) included
         return report("effgrasp-eval", exc)

@@ -14,7 +14,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from ..errors import ConfigError, InputError, MeshError
+from ..errors import ConfigError, InputError
 from .config import CONF_DIR, register_resolvers
 from .errors import USER_ERRORS, UserError, fail, one_line, unwrap_instantiation_error
 
@@ -96,20 +96,6 @@ def _check_guidance(factory) -> None:
         raise ConfigError(f"guidance: {one_line(exc)}") from exc
 
 
-def _load_object(load_object, entry: dict):
-    """`load_object(entry)`, with a bad mesh as one MeshError that names the file."""
-    where = entry.get("mesh_path") or f"object {entry.get('name')!r}"
-    try:
-        return load_object(entry, n_points=10240)
-    except (ValueError, OSError) as exc:  # InputError included; older loaders raise a bare ValueError
-        message = one_line(exc)
-        if str(where) not in message:
-            message = f"{where}: {message}"
-        if isinstance(exc, InputError) and message == str(exc):
-            raise
-        raise (ConfigError if isinstance(exc, ConfigError) else MeshError)(message) from exc
-
-
 def sample(cfg: DictConfig) -> dict:
     """Sample `cfg.n` grasps per object; returns the summary written beside the grasp file.
 
@@ -142,7 +128,7 @@ def sample(cfg: DictConfig) -> dict:
     from tqdm.auto import tqdm
 
     for k, entry in enumerate(tqdm(entries, desc="sampling", unit="object", disable=len(entries) < 2)):
-        obj = _load_object(load_object, entry).to(cfg.device)
+        obj = load_object(entry, n_points=10240, size_check=str(cfg.get("size_check", "warn"))).to(cfg.device)
         if dm is not None:
             points, normals = dm.object_points(entry["name"], entry["scale"], n=n_points, seed=cfg.seed)
         else:
@@ -185,7 +171,7 @@ def sample(cfg: DictConfig) -> dict:
         traj, obj = first_traj
         traj = traj[:, : int(cfg.rerun_grasps)]
         e = energy(hand, obj, traj.to(cfg.device))
-        path = write_trajectory_recording(Path(str(cfg.rerun)).expanduser(), obj.mesh, hand, traj,
+        path = write_trajectory_recording(Path(str(cfg.rerun)).expanduser(), obj.display_mesh, hand, traj,
                                           {k: getattr(e, k).cpu() for k in terms},
                                           per_grasp[: traj.shape[1]] if per_grasp else None, mode=cfg.rerun_mode,
                                           times=torch.linspace(0, 1, traj.shape[0]))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import math
 
-from effgrasp.errors import MeshError
+from effgrasp.errors import ConfigError, MeshError
 
 __all__ = ["MAX_EXTENT_M", "MIN_EXTENT_M", "SIZE_CHECKS", "check_extent", "size_hint"]
 
@@ -66,10 +66,10 @@ def check_extent(extent_m: float, name: str, scale: float = 1.0, mode: str = "wa
 
     Raises:
         MeshError: ``mode="error"`` and the size is implausible.
-        ValueError: an unknown ``mode``.
+        ConfigError: an unknown ``mode``.
     """
     if mode not in SIZE_CHECKS:
-        raise ValueError(f"size_check must be one of {SIZE_CHECKS}, got {mode!r}")
+        raise ConfigError(f"size_check must be one of {', '.join(SIZE_CHECKS)}, got {mode!r}")
     if mode == "off" or not math.isfinite(extent_m):
         return None
     hint = size_hint(extent_m, scale)
