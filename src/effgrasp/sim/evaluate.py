@@ -46,9 +46,10 @@ class GraspEvaluator:
     Args:
         protocol: simulation constants.
         seed: seed of the hand and object surface sampling (Pen).
+        size_check: "warn", "error" (an implausibly sized object fails its grasps) or "off".
     """
 
-    def __init__(self, protocol: SimProtocol, seed: int = 0) -> None:
+    def __init__(self, protocol: SimProtocol, seed: int = 0, size_check: str = "warn") -> None:
         import torch
 
         from effgrasp.sim.penetration import HandGeometry
@@ -59,6 +60,7 @@ class GraspEvaluator:
         )  # workers are the parallelism; torch threads would fight them
         self.protocol = protocol
         self.seed = int(seed)
+        self.size_check = size_check
         self.world = SimWorld(protocol)
         self.geometry = HandGeometry(
             self.world.link_names, protocol.collision, protocol.n_hand_points, seed
@@ -78,6 +80,7 @@ class GraspEvaluator:
                 n_points=self.protocol.n_object_points,
                 seed=self.seed,
                 cache_dir=default_cache_dir(),
+                size_check=self.size_check,
             )
             self.world.register_object(key, obj.mesh)
             points = obj.points.numpy().astype(np.float64)
@@ -130,9 +133,9 @@ class GraspEvaluator:
         return result
 
 
-def _init_worker(protocol: dict, seed: int) -> None:
+def _init_worker(protocol: dict, seed: int, size_check: str = "warn") -> None:
     global _WORKER
-    _WORKER = GraspEvaluator(SimProtocol.from_dict(protocol), seed)
+    _WORKER = GraspEvaluator(SimProtocol.from_dict(protocol), seed, size_check)
 
 
 def _run_chunk(task: tuple[dict, list[int], np.ndarray]) -> list[tuple[int, dict]]:
@@ -167,6 +170,7 @@ def evaluate(
     protocol: SimProtocol | dict | None = None,
     per_grasp: bool = False,
     progress: bool = True,
+    size_check: str = "warn",
 ) -> dict:
     """Simulate every grasp of a grasp file and compute the metrics.
 
@@ -177,6 +181,9 @@ def evaluate(
         protocol: SimProtocol (or its dict); default DGA's constants.
         per_grasp: include a `per_grasp` list, file order.
         progress: show a tqdm progress bar.
+        size_check: objects whose largest extent is outside 1-50 cm: "warn" (logged, and
+            in the object's `repair.size_warning`), "error" (their grasps fail with the
+            message) or "off".
 
     Returns:
         JSON-serialisable dict: `suc6`, `suc1` (percent), `pen_mm`, `div` (rad),
@@ -196,8 +203,10 @@ def evaluate(
 
     from effgrasp.io.grasps import load_grasps, validate_grasps
     from effgrasp.sim.metrics import aggregate
+    from effgrasp.objects.units import check_extent
     from effgrasp.sim.urdf import hand_urdf
 
+    check_extent(0.1, "size_check", mode=size_check)  # an unknown mode fails here, not in every grasp
     if isinstance(grasps, (str, os.PathLike)):
         source = str(grasps)
         data = load_grasps(grasps)
@@ -234,8 +243,9 @@ def evaluate(
                 _WORKER is None
                 or _WORKER.protocol != protocol
                 or _WORKER.seed != int(seed)
+                or _WORKER.size_check != size_check
             ):
-                _init_worker(protocol.to_dict(), seed)
+                _init_worker(protocol.to_dict(), seed, size_check)
             for task in tasks:
                 for i, r in _run_chunk(task):
                     results[i] = r
@@ -245,7 +255,7 @@ def evaluate(
                 "spawn"
             )  # fork after torch/OpenMP threads can deadlock
             with ctx.Pool(
-                workers, initializer=_init_worker, initargs=(protocol.to_dict(), seed)
+                workers, initializer=_init_worker, initargs=(protocol.to_dict(), seed, size_check)
             ) as pool:
                 for chunk_results in pool.imap_unordered(_run_chunk, tasks):
                     for i, r in chunk_results:
