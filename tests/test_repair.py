@@ -308,3 +308,23 @@ def test_simulator_runs_on_repaired_objects(tmp_path: Path) -> None:
     assert rows["mug"]["errors"] == 0 and rows["duck"]["errors"] == 0
     assert rows["bad"]["errors"] == 1 and "empty" in metrics["per_grasp"][2]["error"]
     assert not any(g["suc1"] for g in metrics["per_grasp"])  # a hand 30 cm away holds nothing
+
+
+def test_non_manifold_edges_are_remeshed() -> None:
+    # A closed box with a fin: a lone quad glued to one of its edges, so that edge has
+    # three faces (the bottle of the household meshes has edges like that).
+    box = trimesh.creation.box(extents=[0.06, 0.04, 0.08])  # 12 faces: the corners share an edge
+    v = box.vertices
+    edge = [int(np.argmin(np.linalg.norm(v - c, axis=1))) for c in ([0.03, 0.02, 0.04], [0.03, 0.02, -0.04])]
+    fin_v = np.array([[0.05, 0.04, 0.04], [0.05, 0.04, -0.04]])
+    vertices = np.vstack([v, fin_v])
+    n = len(v)
+    fin = np.array([[edge[0], edge[1], n + 1], [edge[0], n + 1, n]])
+    mesh = trimesh.Trimesh(vertices, np.vstack([box.faces, fin]), process=False)
+    obj = _model(mesh, "finned")
+    assert trimesh.grouping.group_rows(np.sort(mesh.edges, axis=1), require_count=3).size  # non-manifold
+    assert obj.repair["status"] == "remeshed"
+    # The box is still the solid, to within a grid step; the flat fin adds no volume.
+    _assert_sdf_agrees(obj, box, tolerance_m=SETTINGS.spacing_m, exclude=[np.array([0.04, 0.03, 0.0])],
+                       exclude_radius=0.03)
+    assert obj.volume == pytest.approx(box.volume, rel=0.03)
