@@ -11,6 +11,7 @@ loads as a compound of convex hulls.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import tempfile
@@ -48,6 +49,7 @@ def _decompose(
         coacd = None
     if coacd is not None:
         coacd.set_log_level("error")
+        mesh = _coarse(mesh)
         # Fast settings: no manifold pre-processing (object meshes are watertight
         # already) and a shallow tree search; concavity threshold 0.05 of the size.
         parts = coacd.run_coacd(
@@ -66,6 +68,24 @@ def _decompose(
             out.append((np.asarray(h.vertices), np.asarray(h.faces)))
         return out, "coacd"
     return _vhacd(mesh), "vhacd"
+
+
+#: Meshes with more faces are decimated before CoACD. Its concavity threshold (5 % of
+#: the size, ~5 mm on a household object) dwarfs the 1-2 mm a 10,000-face copy moves,
+#: and remeshed proxies (40,000 faces) took 24 s instead of 14 s on the 2-core machine.
+#: The procedural shapes have at most ~2,300 faces: their parts do not change.
+DECOMPOSE_MAX_FACES = 10_000
+
+
+def _coarse(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    if len(mesh.faces) <= DECOMPOSE_MAX_FACES:
+        return mesh
+    import igl
+
+    U, G, _, _ = igl.decimate(np.asfortranarray(mesh.vertices, dtype=np.float64),
+                              np.asfortranarray(mesh.faces, dtype=np.int32), DECOMPOSE_MAX_FACES)
+    coarse = trimesh.Trimesh(U, G, process=True)
+    return coarse if coarse.is_watertight and coarse.volume > 0 else mesh
 
 
 def _vhacd(mesh: trimesh.Trimesh) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -116,16 +136,22 @@ def convex_parts_file(
     path = root / f"{mesh_digest(mesh)}_v{_METHOD_VERSION}.obj"
     if path.is_file():
         return path, "cached"
-    parts, method = _decompose(mesh)
     root.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".obj", dir=root)
-    os.close(fd)
-    try:
-        _write_parts(Path(tmp), parts)
-        os.replace(tmp, path)  # atomic: concurrent workers never read half a file
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # Workers that meet the same new object at once wait for the first one's parts
+    # instead of each spending seconds on the same decomposition.
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.is_file():
+            return path, "cached"
+        parts, method = _decompose(mesh)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".obj", dir=root)
+        os.close(fd)
+        try:
+            _write_parts(Path(tmp), parts)
+            os.replace(tmp, path)  # atomic: readers without the lock never see half a file
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
     return path, method
 
 
