@@ -132,3 +132,27 @@ def test_data_synth_mini_inspect_export_and_resume(tmp_path, capsys) -> None:
     batch = next(iter(dm.train_dataloader()))
     assert batch["state"].shape == (2, 33) and torch.isfinite(batch["points"]).all()
     assert data_main(["synth", "--out", str(out), "--objects", "5", "--no-progress"]) == 2  # other settings: refused
+
+
+def test_sample_an_open_textured_mesh_records_the_source(tmp_path, trained, monkeypatch) -> None:
+    """pybullet_data's cube.obj is open as shipped (UV seams): it samples, and rerun gets
+    the mesh as the file has it (24 split vertices), not the merged proxy (8)."""
+    import pybullet_data
+
+    import effgrasp.viz as viz
+
+    recorded = {}
+    real = viz.write_trajectory_recording
+
+    def spy(path, object_mesh, *args, **kwargs):
+        recorded["vertices"] = len(object_mesh.vertices)
+        return real(path, object_mesh, *args, **kwargs)
+
+    monkeypatch.setattr(viz, "write_trajectory_recording", spy)
+    cube = Path(pybullet_data.getDataPath()) / "cube.obj"
+    summary = sample(_compose("sample", [f"ckpt_path={trained['last_checkpoint']}", f"object={cube}",
+                                         "object_scale=0.05", "n=2", "nfe=3", "guidance.num_proposals=4",
+                                         f"out={tmp_path}/g.pt", f"rerun={tmp_path}/t.rrd", "rerun_grasps=1"],
+                                tmp_path))
+    assert summary["n"] == 2 and (tmp_path / "t.rrd").is_file()
+    assert recorded["vertices"] == 24
