@@ -10,7 +10,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-__all__ = ["DIRECTIONS", "SimProtocol"]
+__all__ = [
+    "DIRECTIONS",
+    "CLOSING_DIRECTIONS",
+    "GRIPS",
+    "LEGACY_GRIP",
+    "SHADOWHAND_JOINT_TORQUES",
+    "SimProtocol",
+]
 
 #: The six force directions, in the order they are applied (object frame = world).
 DIRECTIONS: tuple[tuple[str, tuple[float, float, float]], ...] = (
@@ -21,6 +28,58 @@ DIRECTIONS: tuple[tuple[str, tuple[float, float, float]], ...] = (
     ("+z", (0.0, 0.0, 1.0)),
     ("-z", (0.0, 0.0, -1.0)),
 )
+
+
+#: Torque limit of each hand joint, N m, in the hand's state order (WRJ1 ... THJ0, the
+#: joint order of `effgrasp.hand.assets` and of every grasp file).
+#:
+#: Source: the actuators of the gymnasium-robotics ShadowHand MJCF that this project
+#: simulates (gymnasium_robotics/envs/assets/hand/shared.xml, `<actuator>`: position
+#: actuators, gear 1, so `forcerange` is the joint torque): A_WRJ1 4.785, A_WRJ0 2.175;
+#: A_{FF,MF,RF,LF}J3 and A_{FF,MF,RF}J2, A_LFJ2, A_LFJ4 0.9; A_{FF,MF,RF,LF}J1 0.7245;
+#: A_THJ4 2.3722, A_THJ3 1.45, A_THJ2 0.99, A_THJ1 0.99, A_THJ0 0.81. The distal joints
+#: J0 of the four fingers have no actuator in the MJCF: on the real hand one tendon pair
+#: drives J1 and J0 together (the MJCF couples them by the fixed tendon T_xxJ1c), so J0
+#: gets J1's limit. As a check against the hand's size (Shadow's technical
+#: specification: finger length from the tip to the middle of the knuckle 100 mm), 0.9 N m
+#: at the knuckle is ~9 N at the tip of a straight finger and 0.7245 N m at the middle
+#: joint ~13 N at the tip (55 mm lever): the order of a human finger's and of the ~10 N
+#: commonly quoted for the Shadow hand, and ~70x the test's largest load (500 N/m^3 x
+#: volume: 0.125 N on a 5 x 5 x 10 cm box).
+SHADOWHAND_JOINT_TORQUES: tuple[float, ...] = (
+    4.785, 2.175,  # WRJ1, WRJ0
+    0.9, 0.9, 0.7245, 0.7245,  # FFJ3, FFJ2, FFJ1, FFJ0
+    0.9, 0.9, 0.7245, 0.7245,  # MFJ3 ... MFJ0
+    0.9, 0.9, 0.7245, 0.7245,  # RFJ3 ... RFJ0
+    0.9, 0.9, 0.9, 0.7245, 0.7245,  # LFJ4, LFJ3 ... LFJ0
+    2.3722, 1.45, 0.99, 0.99, 0.81,  # THJ4 ... THJ0
+)
+
+#: The closing direction of each joint, hand state order: the flexion joints that curl a
+#: finger onto the object, +1 / -1 where flexing raises / lowers the joint: the
+#: fingers' J2, J1, J0 (0 straight, 1.57 bent) and the thumb's THJ1 and THJ0 (the
+#: MJCF's THJ1: -0.52..0.52, THJ0: -1.57..0, bent to -1.57). 0 for the joints that
+#: place a finger rather than close it, which hold their pose: the wrist, the spread
+#: J3, the little finger's palm curl LFJ4, the thumb's rotation THJ4, abduction THJ3
+#: and hub THJ2 (gripping with THJ4 / THJ3 as well swings the thumb across the palm and
+#: pushed the object out of 1 in 8 box wraps, docs/sim_validation.md).
+CLOSING_DIRECTIONS: tuple[float, ...] = (
+    0.0, 0.0,  # WRJ1, WRJ0
+    0.0, 1.0, 1.0, 1.0,  # FFJ3, FFJ2, FFJ1, FFJ0
+    0.0, 1.0, 1.0, 1.0,  # MF
+    0.0, 1.0, 1.0, 1.0,  # RF
+    0.0, 0.0, 1.0, 1.0, 1.0,  # LFJ4, LFJ3 ... LFJ0
+    0.0, 0.0, 0.0, 1.0, -1.0,  # THJ4 ... THJ0
+)
+
+#: How the fingers are driven before and during the test (field `grip`).
+GRIPS = ("torque", "depth")
+
+#: The protocol before the bounded grip, as changes to the defaults
+#: (`SimProtocol().replace(**LEGACY_GRIP)`); `from_dict` fills these in for a protocol
+#: written before it (no `grip` field), so an old metrics file's protocol reruns as it
+#: was run.
+LEGACY_GRIP: dict = {"grip": "depth", "joint_position_gain": 0.3}
 
 
 @dataclass(frozen=True)
@@ -38,24 +97,59 @@ class SimProtocol:
         linear_damping, angular_damping: object damping (DGA: 10 / 100). Bullet's
             multibody damping is a force -c * m * v (plus a small quadratic term), the
             same form as PhysX's, so the values carry over.
-        joint_position_gain, joint_velocity_gain, joint_max_force: pybullet position
-            drives holding the joints at their targets (DGA: stiffness 400, damping 400).
-            Bullet's drive is a velocity constraint: the gain is the fraction of the
-            position error removed per step, and max_force (N m) caps the torque; a gain
-            of 0.3 with 10 N m is far stiffer than any force in this test needs, as the
-            400/400 PhysX drive is.
+        joint_position_gain, joint_velocity_gain: pybullet position drives holding the
+            joints at their targets (DGA: stiffness 400, damping 400). Bullet's drive is
+            a velocity constraint, not a spring: each step it asks for the joint speed
+            that removes `joint_position_gain` of the position error, with whatever
+            torque that takes up to the joint's limit. A joint short of its target and
+            blocked by the object therefore presses with its full torque limit, however
+            small the remaining error; one that has reached its target presses with
+            nothing. (A second engine with spring drives reproduces this with a
+            stiffness high enough to saturate at the limit over `grip_angle`.)
+            Gain 0.05 (0.3 before the bounded grip): a gripping finger closes at
+            0.05 x grip_angle / dt = 0.6 rad/s at most; with 0.3 (3.6 rad/s) the
+            fingers hit the object hard enough to fling some out (wrap probes 88 %
+            instead of 100 %, docs/sim_validation.md). velocity gain 1.0.
+        grip: how the fingers hold the object.
+            "torque" (default, the bounded grip): every finger (FF, MF, RF, LF, TH) with
+            a point within `squeeze_distance` of the object closes: its flexion joints
+            get targets `grip_angle` past the grasp's pose along `grip_closing`; every
+            joint is capped at its torque limit (`joint_torques` x `torque_scale`). A
+            finger blocked by the object keeps pressing with its limit torques (a real
+            hand's grip force); penetration adds no force, since neither the target
+            nor the cap depends on it. Fingers farther away, and the placing joints,
+            hold their pose (up to the same limits).
+            "depth" (the protocol before issue 11, `LEGACY_GRIP`): the near points are
+            pushed `squeeze_depth` (1 mm) inward by one damped-least-squares step in
+            the finger joints, and one cap `joint_max_force` (10 N m) holds every
+            joint. A finger reaches its target as soon as the object yields ~1 mm and
+            then presses with almost nothing (0.1-0.4 N in all on a touching box
+            grasp, measured), so touching grasps failed unless they penetrated
+            (docs/sim_validation.md).
+        grip_angle: "torque" grip: how far past the grasp's pose the gripping joints'
+            targets lie, rad. It has to exceed how far a finger closes while the
+            object settles against the other side (a few mm, ~0.05 rad); past that the
+            force is the torque limit whatever the angle.
+        grip_closing: "torque" grip: closing direction of each joint (+1, -1, 0), hand
+            state order (default `CLOSING_DIRECTIONS`: the flexion joints).
+        joint_torques: torque limit of each joint, N m, hand state order (default
+            `SHADOWHAND_JOINT_TORQUES`: the MJCF actuators' forcerange), "torque" grip.
+        torque_scale: "torque" grip: factor on every torque limit (for sweeps).
+        joint_max_force: "depth" grip: the torque cap of every joint, N m.
         collision: hand collision model, "hulls" (convex hull of each link's visual
             meshes) or "capsules" (the MJCF's capsules and boxes).
         self_collision: collide hand links with each other (off: grasp datasets and the
             generator do not model self-contact, and the MJCF's capsules overlap at the
             joints).
-        squeeze: squeeze the fingers before the test.
-        squeeze_distance: hand points closer than this to the object are pushed, m
-            (DGA: 5 mm).
-        squeeze_depth: how far each such point is pushed along the inward normal, m
-            (1 mm: with 3 mm the drives squeezed a flat box 16 cm out of a good grasp,
-            see docs/sim_validation.md).
-        squeeze_max_angle: cap on each joint's squeeze offset, rad.
+        squeeze: grip / squeeze before the test (off: every joint holds the grasp's
+            pose, with the grip's torque limits).
+        squeeze_distance: hand points closer than this to the object count as in
+            contact, m (DGA: 5 mm): "torque": their fingers grip; "depth": they are
+            pushed.
+        squeeze_depth: "depth" grip: how far each near point is pushed along the
+            inward normal, m (1 mm: with 3 mm the drives squeezed a flat box 16 cm out
+            of a good grasp).
+        squeeze_max_angle: "depth" grip: cap on each joint's squeeze offset, rad.
         settle_steps: steps after setting the squeeze targets (DGA: 200).
         force_density: external force per object volume, N/m^3 (DGA: 500).
         force_steps: steps per direction (DGA: 50).
@@ -79,9 +173,14 @@ class SimProtocol:
     object_density: float = 1000.0
     linear_damping: float = 10.0
     angular_damping: float = 100.0
-    joint_position_gain: float = 0.3
+    joint_position_gain: float = 0.05
     joint_velocity_gain: float = 1.0
     joint_max_force: float = 10.0
+    grip: str = "torque"
+    grip_angle: float = 0.2
+    grip_closing: tuple[float, ...] = CLOSING_DIRECTIONS
+    joint_torques: tuple[float, ...] = SHADOWHAND_JOINT_TORQUES
+    torque_scale: float = 1.0
     collision: str = "hulls"
     self_collision: bool = False
     squeeze: bool = True
@@ -101,6 +200,26 @@ class SimProtocol:
     n_object_points: int = 4096
 
     def __post_init__(self) -> None:
+        # Lists (JSON, `--set` literals) become tuples, so the protocol stays hashable
+        # and compares equal to its round trip.
+        for name in ("gravity", "directions", "joint_torques", "grip_closing"):
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+        if self.grip not in GRIPS:
+            raise ValueError(f"SimProtocol.grip must be one of {GRIPS}, got {self.grip!r}")
+        if len(self.joint_torques) != len(SHADOWHAND_JOINT_TORQUES) or not all(
+            float(t) > 0 for t in self.joint_torques
+        ):
+            raise ValueError(
+                f"SimProtocol.joint_torques must be {len(SHADOWHAND_JOINT_TORQUES)} positive "
+                f"torques (N m, hand joint order), got {self.joint_torques!r}"
+            )
+        if not self.torque_scale > 0 or not self.grip_angle >= 0:
+            raise ValueError(
+                "SimProtocol.torque_scale must be > 0 and grip_angle >= 0, got "
+                f"{self.torque_scale} and {self.grip_angle}"
+            )
         known = {name for name, _ in DIRECTIONS}
         bad = [d for d in self.directions if d not in known]
         if bad:
@@ -119,6 +238,12 @@ class SimProtocol:
                     f"SimProtocol.{name} must be >= 0, got {getattr(self, name)}"
                 )
 
+    def torque_limits(self) -> tuple[float, ...]:
+        """The torque cap of each joint, N m, hand state order, as the grip applies it."""
+        if self.grip == "depth":
+            return (float(self.joint_max_force),) * len(self.joint_torques)
+        return tuple(float(t) * float(self.torque_scale) for t in self.joint_torques)
+
     def to_dict(self) -> dict:
         """JSON-serialisable copy (tuples become lists)."""
         return {
@@ -128,7 +253,14 @@ class SimProtocol:
 
     @classmethod
     def from_dict(cls, values: dict) -> SimProtocol:
-        """Inverse of `to_dict`; unknown keys raise ValueError naming them."""
+        """Inverse of `to_dict`; unknown keys raise ValueError naming them.
+
+        A complete protocol written before the bounded grip (it has `squeeze_depth` but
+        no `grip`) loads as the protocol it was: `LEGACY_GRIP` fills the missing
+        fields. Any other missing field takes its default.
+        """
+        if "grip" not in values and "squeeze_depth" in values:
+            values = {**LEGACY_GRIP, **values}
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - names)
         if unknown:

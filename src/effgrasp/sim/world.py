@@ -8,9 +8,11 @@ shape per object. A grasp test:
    limits), and holds them with position drives;
 2. creates the object as a fresh dynamic body (so no contact cache survives from the
    previous grasp: results do not depend on which grasps a worker ran before);
-3. squeezes: hand points within `squeeze_distance` of the object are pushed
-   `squeeze_depth` along the inward normal by a damped-least-squares step in the finger
-   joints (wrist excluded), each joint's offset capped at `squeeze_max_angle`, then
+3. grips (default "torque" grip): every finger with a point within `squeeze_distance`
+   of the object gets flexion targets `grip_angle` past its pose, and every joint is
+   capped at its torque limit, so a touching finger keeps pressing with its limit
+   torques (the "depth" grip of old: the near points pushed `squeeze_depth` inward by
+   a damped-least-squares step in the finger joints, one 10 N m cap); then
    `settle_steps` steps;
 4. applies the force along each direction in turn and measures the displacement of the
    object's centre of mass during each.
@@ -149,9 +151,14 @@ class SimWorld:
     #: Clearance (m) kept on top of the object's possible travel before the hand may
     #: sleep through a phase (covers rotation of the object and contact margins).
     FAR_MARGIN = 0.03
-    #: Bound (m) on how far a hand link moves in one step: the drives' squeeze moves a
-    #: fingertip ~1.5 mm per step at most (0.05 rad x gain 0.3 x 10 cm lever).
+    #: Bound (m) on how far a hand link moves in one step: the drives move a joint by at
+    #: most gain x its target offset per step, i.e. a fingertip by ~1.5 mm ("depth":
+    #: 0.05 rad x gain 0.3 x 10 cm lever) or ~6 mm ("torque", 0.2 rad); `_step_travel`
+    #: raises it for larger grip angles.
     HAND_STEP_TRAVEL = 0.01
+    #: Longest lever (m) from a finger joint to a point of its finger (LFJ4 and THJ4 to
+    #: the finger tips are ~13 cm).
+    FINGER_LEVER = 0.15
 
     def __init__(
         self, protocol: SimProtocol | None = None, urdf: HandURDF | None = None
@@ -211,6 +218,25 @@ class SimWorld:
         self._shapes: dict[str, tuple[int, np.ndarray, float, np.ndarray, float]] = {}
         self._object: int | None = None
         self._key: str | None = None
+        self._torques = [float(t) for t in self.protocol.torque_limits()]
+        self._finger_of_col = {
+            k: n[:2] for k, n in enumerate(self.urdf.joint_names) if n.startswith(FINGER_PREFIXES)
+        }
+        # pybullet link index -> finger ("FF" ... "TH"; the palm and wrist: none)
+        self._finger_of_link = {}
+        for name, j in link_index.items():
+            finger = name[:2].upper()
+            if finger in FINGER_PREFIXES:
+                self._finger_of_link[j] = finger
+        offset = (
+            self.protocol.grip_angle
+            if self.protocol.grip == "torque"
+            else self.protocol.squeeze_max_angle
+        )
+        self._step_travel = max(
+            self.HAND_STEP_TRAVEL,
+            1.2 * offset * self.protocol.joint_position_gain * self.FINGER_LEVER,
+        )
 
     def _load_hand(self) -> None:
         """(Re)load the hand URDF and set its friction.
@@ -309,7 +335,7 @@ class SimWorld:
             targetVelocities=[0.0] * n,
             positionGains=[pr.joint_position_gain] * n,
             velocityGains=[pr.joint_velocity_gain] * n,
-            forces=[pr.joint_max_force] * n,
+            forces=self._torques,
         )
 
     def link_frames(self) -> np.ndarray:
@@ -324,6 +350,14 @@ class SimWorld:
             ).reshape(3, 3)
             frames[i, :3, 3] = s[4]
         return frames
+
+    def _targets(self, q: np.ndarray) -> np.ndarray:
+        """The joint targets of the test, for the hand at q next to the object."""
+        if not self.protocol.squeeze:
+            return q
+        if self.protocol.grip == "torque":
+            return self._grip_targets(q)
+        return self._squeeze_targets(q)
 
     def _squeeze_targets(self, q: np.ndarray) -> np.ndarray:
         """Joint targets that push the near-contact hand points into the object.
@@ -378,6 +412,21 @@ class SimWorld:
         dq = np.clip(dq, -pr.squeeze_max_angle, pr.squeeze_max_angle)
         return np.clip(q + dq, self.lower, self.upper)
 
+    def _grip_targets(self, q: np.ndarray) -> np.ndarray:
+        """The bounded grip's joint targets: every finger with a point within
+        `squeeze_distance` of the object closes by `grip_angle` along `grip_closing`;
+        the other joints hold q. With the torque limits of `_drive`, a finger that is
+        blocked by the object presses with its limit torques."""
+        pr, c = self.protocol, self.client
+        points = c.getClosestPoints(self.hand, self._object, distance=pr.squeeze_distance)
+        fingers = {self._finger_of_link.get(int(pt[3])) for pt in points} - {None}
+        closing = np.asarray(pr.grip_closing, dtype=np.float64)
+        dq = np.zeros_like(q)
+        for k, finger in self._finger_of_col.items():
+            if finger in fingers:
+                dq[k] = pr.grip_angle * closing[k]
+        return np.clip(q + dq, self.lower, self.upper)
+
     def _reach(self, steps: int, forced: bool) -> float:
         """Upper bound on how far the object can travel in a phase of `steps` steps, m.
 
@@ -419,7 +468,7 @@ class SimWorld:
         if contacts:
             lin, ang = c.getBaseVelocity(self._object)
             radius = self._shapes[self._key][4]
-            travel = (np.linalg.norm(lin) + np.linalg.norm(ang) * radius) * pr.dt + self.HAND_STEP_TRAVEL
+            travel = (np.linalg.norm(lin) + np.linalg.norm(ang) * radius) * pr.dt + self._step_travel
             if min(pt[8] for pt in contacts) + travel < margin:
                 return True
         return bool(c.getClosestPoints(self.hand, self._object, distance=margin))
@@ -484,7 +533,7 @@ class SimWorld:
         saved = None
         try:
             start, _ = self._com()
-            targets = self._squeeze_targets(q) if pr.squeeze else q
+            targets = self._targets(q)
             self._drive(targets)
             self._sleep_hand_if_far(pr.settle_steps, forced=False)
             for _ in range(pr.settle_steps):
