@@ -38,10 +38,10 @@ open) and ``hausdorff_mm``, the larger of the two. Remeshed and united proxies a
 cached on disk under ``<cache>/proxy/``, keyed by the content hash of the scaled mesh
 and the settings, and written atomically.
 
-Measured on this project's 2-core CPU machine (``effgrasp-bench --only mesh``, and
-``docs/objects.md`` for the table): pybullet_data's ``objects/mug.obj`` (864 faces,
-open handle) remeshes at 0.95 mm in about 7 s; a 1.25M-face open sphere in bounded time
-and memory (see the docs for the figures).
+Measured on this project's 2-core CPU machine (figures and commands in
+``docs/objects.md``): pybullet_data's ``objects/mug.obj`` (864 faces, open handle)
+remeshes at 0.95 mm in 6-10 s; a 1.3M-face sphere loads, is remeshed and gets its SDF
+grid in 38 s at 1.1 GiB peak memory (``effgrasp-bench --only mesh``).
 """
 
 from __future__ import annotations
@@ -268,7 +268,11 @@ def _winding_number_proxy(
             proxy, decimated = smaller, True
     trimesh.repair.fix_normals(proxy, multibody=True)
     if not _is_solid(proxy):
-        raise MeshError(f"{name}: the winding-number proxy is not a closed solid (volume {proxy.volume:.3g})")
+        raise MeshError(
+            f"{name}: its winding-number proxy is not a closed solid (volume {proxy.volume:.3g} m^3, "
+            f"{len(proxy.faces)} faces at {1000 * h:.2f} mm): the mesh encloses almost nothing at this scale; "
+            f"expected a solid object (a scene or a sheet is not one)"
+        )
     return proxy, h, decimated
 
 
