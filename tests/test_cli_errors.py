@@ -92,6 +92,37 @@ def test_sample_unknown_mesh_format(tmp_path) -> None:
     assert str(odd) in line, line
 
 
+def test_sample_flat_sheet_is_one_line(tmp_path) -> None:
+    sheet = tmp_path / "sheet.obj"
+    sheet.write_text("v 0 0 0\nv 0.05 0 0\nv 0.05 0.05 0\nv 0 0.05 0\nf 1 2 3\nf 1 3 4\n")
+    line = _one_error_line(_sample(tmp_path, f"object={sheet}", "guidance=none"), "effgrasp-sample")
+    assert str(sheet) in line and "no volume" in line, line
+
+
+@pytest.mark.parametrize("text, words", [
+    ("v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nf 1 2 3\n", ["flat", "no volume"]),            # one triangle
+    ("v 0 0 0\nv 0.05 0 0\nv 0.1 0 0\nf 1 2 3\n", ["zero surface area"]),              # zero area
+    ("v 0 0 0\nv 0.05 0 0\nv 0 nan 0\nv 0 0 0.05\nf 1 2 3\nf 1 2 4\n", ["NaN or infinite"]),
+    ("v 0 0 0\nv 0.05 0 0\nv 0 inf 0\nv 0 0 0.05\nf 1 2 3\nf 1 2 4\n", ["NaN or infinite"]),
+], ids=["triangle", "zero-area", "nan", "inf"])
+def test_sample_meshes_with_no_volume_raise_mesh_errors(tmp_path, text, words) -> None:
+    mesh = tmp_path / "bad.obj"
+    mesh.write_text(text)
+    cfg = _compose("sample", [f"ckpt_path={CKPT}", f"object={mesh}", "n=2", "nfe=2", "guidance=none",
+                              f"out={tmp_path / 'g.pt'}"], tmp_path)
+    with pytest.raises(MeshError) as info:
+        sample(cfg)
+    message = str(info.value)
+    assert "\n" not in message and str(mesh) in message and all(w in message for w in words), message
+
+
+def test_sample_size_check_error_names_the_fix(tmp_path, cube) -> None:
+    cfg = _compose("sample", [f"ckpt_path={CKPT}", f"object={cube}", "object_scale=1000", "size_check=error",
+                              "n=2", "nfe=2", "guidance=none", f"out={tmp_path / 'g.pt'}"], tmp_path)
+    with pytest.raises(MeshError, match=r"cube.obj: largest extent 60 m .*is the mesh in metres\? try object_scale=1$"):
+        sample(cfg)
+
+
 # -- effgrasp-sample config errors, in-process -----------------------------------------
 
 

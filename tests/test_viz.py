@@ -30,8 +30,11 @@ def test_recording_holds_object_hands_steps_and_energies(tmp_path, hand: ShadowH
     entities = RrdReader(path).store().schema().entity_paths()
     assert "/object" in entities and "/grasps/0/hand" in entities and "/grasps/1/hand" in entities
     assert "/energy/total/1" in entities and "/sim/0" in entities
-    line = next(ln for ln in summary.splitlines() if ln.startswith("/grasps/1/hand "))
-    assert f"rows={steps}" in line and "flow_step" in line
+    # One summary line per chunk; the batcher may split an entity's rows into several
+    # chunks (it flushes on a timer, so a busy machine gets more of them).
+    lines = [ln for ln in summary.splitlines() if ln.startswith("/grasps/1/hand ")]
+    rows = sum(int(ln.split("rows=", 1)[1].split()[0]) for ln in lines)
+    assert rows == steps and all("flow_step" in ln for ln in lines), lines
 
 
 def test_bad_arguments(tmp_path, hand: ShadowHand) -> None:

@@ -20,9 +20,8 @@ MIN_EXTENT_M = 0.01
 MAX_EXTENT_M = 0.50
 SIZE_CHECKS = ("warn", "error", "off")
 
-# Unit factors to metres, tried in this order; the first that brings the extent to a
-# hand-held size (2-30 cm) is the suggestion.
-_UNITS = (("millimetres", 1e-3), ("centimetres", 1e-2), ("inches", 0.0254), ("decimetres", 0.1))
+# Unit factors to metres, tried in this order by size_hint.
+_UNITS = (("metres", 1.0), ("millimetres", 1e-3), ("centimetres", 1e-2), ("inches", 0.0254), ("decimetres", 0.1))
 
 
 def _fmt_length(metres: float) -> str:
@@ -34,17 +33,18 @@ def _fmt_length(metres: float) -> str:
 
 
 def size_hint(extent_m: float, scale: float) -> str | None:
-    """The likely fix for an object of largest extent ``extent_m`` at ``scale``, or None if it is sized well."""
+    """The likely fix for an object of largest extent ``extent_m`` at ``scale``, or None if it is sized well.
+
+    The file's own extent (``extent_m / scale``) is tried in metres, millimetres,
+    centimetres, inches and decimetres; the first unit that gives a hand-held size
+    (2-30 cm) is suggested as the scale, else the scale that makes the object 10 cm.
+    """
     if MIN_EXTENT_M <= extent_m <= MAX_EXTENT_M:
         return None
     source = extent_m / scale  # the file's own units
-    if extent_m > MAX_EXTENT_M:
-        for unit, factor in _UNITS:
-            if 0.02 <= source * factor <= 0.30:
-                return f"is the mesh in {unit}? try object_scale={_round(factor)}"
-        return f"try object_scale={_round(0.1 / source)} for a 10 cm object"
-    if scale != 1.0 and 0.02 <= source <= 0.30:
-        return "is the mesh in metres already? try object_scale=1"
+    for unit, factor in _UNITS:
+        if factor != scale and 0.02 <= source * factor <= 0.30:
+            return f"is the mesh in {unit}? try object_scale={_round(factor)}"
     return f"try object_scale={_round(scale * 0.1 / extent_m)} for a 10 cm object"
 
 
