@@ -13,7 +13,15 @@ from effgrasp.io import save_grasps
 from effgrasp.objects import ObjectModel
 from effgrasp.sim import SimProtocol, evaluate
 from effgrasp.sim.penetration import HandGeometry
-from effgrasp.sim.probes import aligned_rotation, far_grasp, probe_grasp, wrap_grasp
+from effgrasp.sim.probes import (
+    aligned_rotation,
+    approach_rotation,
+    far_grasp,
+    moved_grasp,
+    power_mesh,
+    probe_grasp,
+    wrap_grasp,
+)
 from effgrasp.sim.world import SimWorld, rot6d_to_matrix_np
 
 
@@ -58,11 +66,56 @@ def test_protocol_round_trip_and_validation():
     assert (
         p.dt == pytest.approx(1 / 60) and p.friction == 2.0 and p.force_density == 500.0
     )
+    assert p.grip == "torque" and len(p.joint_torques) == 24 and len(p.grip_closing) == 24
     assert SimProtocol.from_dict(json.loads(json.dumps(p.to_dict()))) == p
+    scaled = p.replace(torque_scale=0.5, joint_torques=list(p.joint_torques))
+    assert isinstance(scaled.joint_torques, tuple)  # lists (JSON, --set) become tuples
+    assert scaled.torque_limits()[2] == pytest.approx(0.45)  # FFJ3: 0.9 N m x 0.5
+    assert SimProtocol.from_dict(json.loads(json.dumps(scaled.to_dict()))) == scaled
     with pytest.raises(ValueError, match="directions"):
         SimProtocol(directions=("+w",))
     with pytest.raises(ValueError, match="unknown fields"):
         SimProtocol.from_dict({"dtt": 0.1})
+    with pytest.raises(ValueError, match="grip"):
+        SimProtocol(grip="squeeze")
+    with pytest.raises(ValueError, match="joint_torques"):
+        SimProtocol(joint_torques=(1.0,) * 20)
+
+
+def test_old_protocol_json_loads_as_it_was_run():
+    """A metrics file's protocol from before the bounded grip (no `grip` field) reruns
+    the millimetre squeeze it was made with, not the new default."""
+    from effgrasp.sim.protocol import LEGACY_GRIP
+
+    old = SimProtocol().to_dict()
+    for key in ("grip", "grip_angle", "grip_closing", "joint_torques", "torque_scale"):
+        old.pop(key)
+    old["joint_position_gain"] = 0.3
+    loaded = SimProtocol.from_dict(old)
+    assert loaded == SimProtocol().replace(**LEGACY_GRIP)
+    assert loaded.grip == "depth" and loaded.torque_limits() == (10.0,) * 24
+    # A partial dict is not an old protocol: the missing fields take the defaults.
+    assert SimProtocol.from_dict({"dt": 0.01}).grip == "torque"
+
+
+def test_torque_limits_are_the_mjcf_actuators():
+    """Each joint's limit is the forcerange of the MJCF actuator driving it (gear 1); the
+    unactuated distal J0 joints take their J1's, the tendon-coupled pair's motor."""
+    from effgrasp.hand.assets import load_shadowhand_assets
+    from effgrasp.sim.protocol import SHADOWHAND_JOINT_TORQUES
+
+    assets = load_shadowhand_assets()
+    model = assets.model
+    by_joint = {}
+    for a in range(model.nu):
+        assert model.actuator_trntype[a] == 0 and model.actuator_gear[a, 0] == 1.0
+        joint = model.joint(int(model.actuator_trnid[a, 0])).name.removeprefix("robot0:")
+        by_joint[joint] = float(model.actuator_forcerange[a, 1])
+    names = list(assets.joint_names)
+    for name, limit in zip(names, SHADOWHAND_JOINT_TORQUES):
+        finger_j0 = name[:2] in ("FF", "MF", "RF", "LF") and name[2:] == "J0"
+        source = name[:3] + "1" if finger_j0 else name
+        assert limit == pytest.approx(by_joint[source]), name
 
 
 def test_urdf_link_poses_match_mujoco(world: SimWorld):
@@ -215,12 +268,109 @@ def test_enclosing_grasp_holds(world: SimWorld, geom: HandGeometry, shape: str):
     state = wrap_grasp(world, geom, points, _sdf(obj), rot=aligned_rotation(points))
     out = world.run_grasp(state, shape)
     assert out.error is None
-    assert sum(out.passed.values()) >= 4, out.displacement
+    assert all(out.passed.values()), out.displacement  # >= 4 of 6 before the bounded grip
+
+
+@pytest.fixture(scope="module")
+def power(world: SimWorld, geom: HandGeometry, tmp_path_factory):
+    """Issue 11's power grasps, face-on (approach angle 0), fingers closed until they
+    touch (no penetration), palm 3 mm off: {name: (mesh path, ObjectModel, state)}."""
+    folder = tmp_path_factory.mktemp("power")
+    out = {}
+    for name in ("box", "cylinder", "sphere"):
+        path = folder / f"{name}.obj"
+        power_mesh(name).export(path)
+        obj = ObjectModel.from_file(path)
+        points = obj.points.numpy().astype(np.float64)
+        state = wrap_grasp(
+            world, geom, points, _sdf(obj), rot=approach_rotation(0.0), contact_depth=0.0
+        )
+        world.register_object("power_" + name, obj.mesh)
+        out[name] = (str(path), obj, state)
+    return out
+
+
+def _settled_normal_force(world: SimWorld, state: np.ndarray, key: str) -> float:
+    """Total hand-object normal force (N) after the grip and settle phase."""
+    c = world.client
+    q = np.clip(state[9:], world.lower, world.upper)
+    if world._slept:
+        world._load_hand()
+    world._set_sleep(False)
+    world._set_hand(state[:3], rot6d_to_matrix_np(state[3:9]), q)
+    world._remove_object()
+    world._object, world._key = world._spawn_object(key), key
+    c.performCollisionDetection()
+    world._drive(world._targets(q))
+    for _ in range(world.protocol.settle_steps):
+        c.stepSimulation()
+    force = float(sum(p[9] for p in c.getContactPoints(world.hand, world._object)))
+    world._remove_object()
+    return force
+
+
+@pytest.mark.slow
+def test_bounded_grip_presses_where_the_millimetre_squeeze_did_not(power):
+    """The cause of issue 11: with targets 1 mm past contact a touching box grasp ends
+    the settle phase pressing with almost nothing (0.44 N measured), and loses the box
+    in the first directions; the bounded grip presses with a few newtons (2.9 N)."""
+    from effgrasp.sim.protocol import LEGACY_GRIP
+
+    _, obj, state = power["box"]
+    old = SimWorld(SimProtocol().replace(**LEGACY_GRIP))
+    old.register_object("power_box", obj.mesh)
+    new = SimWorld(SimProtocol())
+    new.register_object("power_box", obj.mesh)
+    try:
+        assert _settled_normal_force(old, state, "power_box") < 1.0
+        assert _settled_normal_force(new, state, "power_box") > 2.0
+        assert sum(old.run_grasp(state, "power_box").passed.values()) < 6
+    finally:
+        old.close()
+        new.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["box", "cylinder", "sphere"])
+def test_touching_wrap_holds(world: SimWorld, geom: HandGeometry, power, name: str):
+    """Fingers closed until they touch, no penetration: holds all six directions."""
+    _, obj, state = power[name]
+    world._set_hand(state[:3], rot6d_to_matrix_np(state[3:9]), state[9:])
+    pen = geom.penetration(world.link_frames(), obj.points.numpy().astype(np.float64), _sdf(obj))
+    assert pen["pen_m"] < 5e-4, pen  # touching, not penetrating
+    out = world.run_grasp(state, "power_" + name)
+    assert out.error is None
+    assert all(out.passed.values()), out.displacement
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["box", "cylinder"])
+def test_hand_5cm_away_fails(world: SimWorld, power, name: str):
+    _, _, state = power[name]
+    out = world.run_grasp(moved_grasp(state, -0.05), "power_" + name)
+    assert out.error is None
+    assert not any(out.passed.values()), out.displacement
+
+
+@pytest.mark.parametrize("name", ["cylinder", "sphere"])
+def test_power_grasp_pushed_1cm_reports_pen_about_10mm(
+    world: SimWorld, geom: HandGeometry, power, name: str
+):
+    """The palm moved to the object (3 mm) and then 1 cm in: Pen reads 10 mm within the
+    hull's and the point sampling's errors (measured 9.9-10.8 mm); touching: ~0."""
+    _, obj, state = power[name]
+    points = obj.points.numpy().astype(np.float64)
+    depths = []
+    for move in (0.0, 0.003 + 0.01):
+        s = moved_grasp(state, move)
+        world._set_hand(s[:3], rot6d_to_matrix_np(s[3:9]), s[9:])
+        depths.append(1000 * geom.penetration(world.link_frames(), points, _sdf(obj))["pen_m"])
+    assert depths[0] < 0.5 and depths[1] == pytest.approx(10.0, abs=1.5), depths
 
 
 @pytest.mark.slow
 def test_workers_give_identical_results(
-    tmp_path, world: SimWorld, geom: HandGeometry, box_file
+    tmp_path, world: SimWorld, geom: HandGeometry, box_file, power
 ):
     path, obj = box_file
     points = obj.points.numpy().astype(np.float64)
@@ -228,11 +378,19 @@ def test_workers_give_identical_results(
         probe_grasp(k, world, geom, points, _sdf(obj))
         for k in ("wrap", "open", "far", "one_finger")
     ]
-    file = save_grasps(tmp_path / "g.pt", np.stack(states), [0] * 4, [_entry(path)])
+    objects, index = [_entry(path)], [0] * 4
+    for name, (mesh_path, _, state) in power.items():
+        objects.append({"name": name, "mesh_path": mesh_path, "scale": 1.0})
+        states += [state, moved_grasp(state, -0.05), moved_grasp(state, 0.013)]
+        index += [len(objects) - 1] * 3
+    file = save_grasps(tmp_path / "g.pt", np.stack(states), index, objects)
     one = evaluate(file, workers=1, per_grasp=True, progress=False)
     two = evaluate(file, workers=2, per_grasp=True, progress=False)
     assert one["per_grasp"] == two["per_grasp"]
-    assert one["per_grasp"][0]["suc1"] and not one["per_grasp"][2]["suc1"]
+    verdicts = [r["suc6"] for r in one["per_grasp"]]
+    # The test means something only if the verdicts differ: the touching power grasps
+    # hold, the far and 5 cm-away hands do not.
+    assert verdicts[2] is False and all(verdicts[4::3]) and not any(verdicts[5::3])
 
 
 @pytest.mark.slow

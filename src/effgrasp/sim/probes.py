@@ -5,6 +5,9 @@
   an enclosing power grasp, known-good for objects the hand can span.
 - `far_grasp`, `open_hand_grasp`, `one_finger_grasp`: known-bad grasps.
 - `pushed_grasp`: a grasp translated toward the object by a given depth.
+- `POWER_SHAPES`, `approach_rotation`: the closed-finger power grasps of issue 11 (a
+  5 x 5 x 10 cm box, a capsule 5 cm thick and 13 cm long, a 6 x 12 cm cylinder, a 7 cm
+  sphere, each wrapped from 8 approach angles about its long axis).
 
 Hand geometry in the root frame (see effgrasp.hand.assets): fingers point along +z, the
 palm faces -y, the palm surface is at y ~ -0.011 m, palm centre z ~ 0.08-0.1 m.
@@ -15,10 +18,13 @@ from __future__ import annotations
 import numpy as np
 
 from effgrasp.sim.penetration import HandGeometry
-from effgrasp.sim.world import SimWorld
+from effgrasp.sim.world import SimWorld, rot6d_to_matrix_np
 
 __all__ = [
     "FINGERS",
+    "POWER_SHAPES",
+    "approach_rotation",
+    "power_mesh",
     "PROBE_KINDS",
     "aligned_rotation",
     "closed_pose",
@@ -28,6 +34,7 @@ __all__ = [
     "probe_grasp",
     "state_of",
     "wrap_grasp",
+    "moved_grasp",
 ]
 
 FINGERS = ("ff", "mf", "rf", "lf", "th")
@@ -314,3 +321,52 @@ def probe_grasp(
             state[:3] -= rot[:, 1] * 0.01  # root -y: into the object
         return state
     raise ValueError(f"unknown probe kind {kind!r}; known: {sorted(PROBE_KINDS)}")
+
+
+#: The power-grasp objects of issue 11, long axis along z: name -> trimesh recipe.
+POWER_SHAPES: dict[str, dict] = {
+    "box": {"kind": "box", "extents": (0.05, 0.05, 0.10)},
+    "capsule": {"kind": "capsule", "radius": 0.025, "height": 0.08},  # 13 cm end to end
+    "cylinder": {"kind": "cylinder", "radius": 0.03, "height": 0.12},
+    "sphere": {"kind": "sphere", "radius": 0.035},
+}
+
+
+def power_mesh(name: str):
+    """The trimesh of a `POWER_SHAPES` object (metres, centred, long axis z)."""
+    import trimesh
+
+    spec = POWER_SHAPES[name]
+    if spec["kind"] == "box":
+        return trimesh.creation.box(extents=spec["extents"])
+    if spec["kind"] == "capsule":
+        return trimesh.creation.capsule(
+            height=spec["height"], radius=spec["radius"], count=(24, 24)
+        )
+    if spec["kind"] == "cylinder":
+        return trimesh.creation.cylinder(
+            radius=spec["radius"], height=spec["height"], sections=48
+        )
+    return trimesh.creation.icosphere(subdivisions=3, radius=spec["radius"])
+
+
+def approach_rotation(angle: float) -> np.ndarray:
+    """Hand rotation with the object's z axis across the palm (root x) and the hand on
+    the object's (cos a, sin a, 0) side, its palm (root -y) facing the object: the k-th
+    of 8 approach angles about the long axis is a = k pi / 4.
+
+    Returns:
+        (3, 3) R, columns: object-frame directions of root x, y, z.
+    """
+    c, s = np.cos(angle), np.sin(angle)
+    x = np.array([0.0, 0.0, 1.0])
+    y = np.array([c, s, 0.0])  # root +y: the back of the hand
+    return np.stack([x, y, np.cross(x, y)], axis=1)
+
+
+def moved_grasp(state: np.ndarray, distance: float) -> np.ndarray:
+    """The grasp moved `distance` metres along its palm normal, into the object for
+    distance > 0 (root -y, the way the palm faces), away for distance < 0."""
+    out = np.array(state, dtype=np.float64)
+    out[:3] -= rot6d_to_matrix_np(out[3:9])[:, 1] * distance
+    return out
