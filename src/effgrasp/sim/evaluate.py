@@ -6,6 +6,13 @@ and cut into chunks; a grasp's result does not depend on which worker ran it or 
 ran before (the object body is created afresh per grasp and the hand fully reset), so
 the output is identical for any number of workers. A grasp that throws or blows up is
 a failure with an `error` string, never a crash of the run.
+
+`engine` picks the physics engine: "pybullet" (default), "mujoco" (the second,
+independent engine, `effgrasp.sim.mujoco_world`) or "both" (each worker runs every grasp
+in both; see `effgrasp.sim.engines`). With "both" the top-level `suc6`, `suc1`, `div`,
+`valid` and each per-grasp result's usual keys are **pybullet's** (the engine of every
+earlier table); MuJoCo's sit beside them (`suc6_mujoco`, ..., per-grasp
+`engines["mujoco"]`), with `agreement` on Suc.6. Pen does not depend on the engine.
 """
 
 from __future__ import annotations
@@ -49,11 +56,12 @@ class GraspEvaluator:
         size_check: "warn", "error" (an implausibly sized object fails its grasps) or "off".
     """
 
-    def __init__(self, protocol: SimProtocol, seed: int = 0, size_check: str = "warn") -> None:
+    def __init__(self, protocol: SimProtocol, seed: int = 0, size_check: str = "warn",
+                 engine: str = "pybullet", engine_settings: dict | None = None) -> None:
         import torch
 
+        from effgrasp.sim.engines import engine_names, make_world
         from effgrasp.sim.penetration import HandGeometry
-        from effgrasp.sim.world import SimWorld
 
         torch.set_num_threads(
             1
@@ -61,7 +69,10 @@ class GraspEvaluator:
         self.protocol = protocol
         self.seed = int(seed)
         self.size_check = size_check
-        self.world = SimWorld(protocol)
+        self.engine, self.engine_settings = engine, dict(engine_settings or {})
+        self.engines = engine_names(engine)
+        self.worlds = {name: make_world(name, protocol, self.engine_settings) for name in self.engines}
+        self.world = self.worlds[self.engines[0]]  # the primary engine
         self.geometry = HandGeometry(
             self.world.link_names, protocol.collision, protocol.n_hand_points, seed
         )
@@ -82,7 +93,8 @@ class GraspEvaluator:
                 cache_dir=default_cache_dir(),
                 size_check=self.size_check,
             )
-            self.world.register_object(key, obj.mesh)
+            for world in self.worlds.values():
+                world.register_object(key, obj.mesh)
             points = obj.points.numpy().astype(np.float64)
             repair = {k: obj.repair.get(k) for k in _REPAIR_KEYS}
 
@@ -112,30 +124,40 @@ class GraspEvaluator:
         try:
             key, points, sdf, repair = self._object(entry)
             result["object_repair"] = repair
-            outcome = self.world.run_grasp(state, key)
+            from effgrasp.sim.engines import failed_verdict, verdict
+
+            outcome, verdicts = None, {}
+            for name, world in self.worlds.items():
+                try:
+                    out = world.run_grasp(state, key)
+                except Exception as exc:  # noqa: BLE001 - one engine failing on a grasp fails it there only
+                    verdicts[name] = failed_verdict(pr.directions, f"{name}: {type(exc).__name__}: {exc}")
+                    continue
+                verdicts[name] = verdict(out)
+                outcome = outcome or out
+            result["engine"] = self.engine
+            result["engines"] = verdicts
+            primary = verdicts[self.engines[0]]
+            for name, v in verdicts.items():
+                result[f"suc6_{name}"] = v["suc6"]
+            if outcome is None:  # every engine raised
+                result["error"] = primary["error"]
+                return result
             pen = self.geometry.penetration(outcome.link_frames, points, sdf)
             result["pen_mm"] = 1000.0 * pen["pen_m"]
             result["hand_in_object_mm"] = 1000.0 * pen["hand_in_object_m"]
             result["object_in_hand_mm"] = 1000.0 * pen["object_in_hand_m"]
-            result["settle_displacement_m"] = outcome.settle_displacement
-            result["displacement_m"] = {
-                d: (None if math.isnan(v) else v)
-                for d, v in outcome.displacement.items()
-            }
-            result["directions"] = dict(outcome.passed)
-            result["error"] = outcome.error
-            if outcome.error is None:
-                result["suc6"] = all(outcome.passed.values())
-                result["suc1"] = any(outcome.passed.values())
+            result.update(primary)  # suc6, suc1, directions, displacements, error
         except Exception as exc:  # noqa: BLE001 - a bad mesh, a pybullet failure: this grasp fails, the run goes on
             result["error"] = f"{type(exc).__name__}: {exc}"
             result["traceback"] = traceback.format_exc(limit=3)
         return result
 
 
-def _init_worker(protocol: dict, seed: int, size_check: str = "warn") -> None:
+def _init_worker(protocol: dict, seed: int, size_check: str = "warn", engine: str = "pybullet",
+                 engine_settings: dict | None = None) -> None:
     global _WORKER
-    _WORKER = GraspEvaluator(SimProtocol.from_dict(protocol), seed, size_check)
+    _WORKER = GraspEvaluator(SimProtocol.from_dict(protocol), seed, size_check, engine, engine_settings)
 
 
 def _run_chunk(task: tuple[dict, list[int], np.ndarray]) -> list[tuple[int, dict]]:
@@ -171,6 +193,9 @@ def evaluate(
     per_grasp: bool = False,
     progress: bool = True,
     size_check: str = "warn",
+    engine: str = "pybullet",
+    engine_settings: dict | None = None,
+    valid_pen_mm: float | None = None,
 ) -> dict:
     """Simulate every grasp of a grasp file and compute the metrics.
 
@@ -184,11 +209,19 @@ def evaluate(
         size_check: objects whose largest extent is outside 1-50 cm: "warn" (logged, and
             in the object's `repair.size_warning`), "error" (their grasps fail with the
             message) or "off".
+        engine: "pybullet", "mujoco" or "both" (see the module docstring).
+        engine_settings: MuJoCo's own constants (`MujocoSettings` fields) for "mujoco"
+            and "both".
+        valid_pen_mm: Pen threshold of `valid` (default `metrics.VALID_PEN_MM`, 5 mm).
 
     Returns:
-        JSON-serialisable dict: `suc6`, `suc1` (percent), `pen_mm`, `div` (rad),
-        `div_objects`, `n`, `errors`, `objects` (per-object rows), `protocol`, `hand`,
-        `seconds`, `grasps_per_second`, `cpu_seconds`, and `per_grasp` if asked.
+        JSON-serialisable dict: `suc6`, `suc1`, `valid` (percent), `pen_mm`, `div`
+        (rad), `div_objects`, `n`, `errors`, `objects` (per-object rows), `protocol`,
+        `engine`, `engines` (each engine's version and settings), `hand`, `seconds`,
+        `grasps_per_second`, `cpu_seconds`, and `per_grasp` if asked (each with the
+        primary engine's `suc6`, `suc1`, `directions`, ..., and `engines`: every
+        engine's verdicts). With several engines also `suc6_<engine>`, ... and
+        `agreement` (`effgrasp.sim.engines.add_engine_metrics`).
 
     Raises:
         FileNotFoundError, ValueError: a missing or malformed grasp file (naming the
@@ -207,6 +240,16 @@ def evaluate(
     from effgrasp.sim.urdf import hand_urdf
 
     check_extent(0.1, "size_check", mode=size_check)  # an unknown mode fails here, not in every grasp
+    from effgrasp.sim.engines import add_engine_metrics, engine_description, engine_names
+    from effgrasp.sim.metrics import VALID_PEN_MM
+
+    engines = engine_names(engine)  # an unknown engine fails before any work
+    valid_pen_mm = VALID_PEN_MM if valid_pen_mm is None else float(valid_pen_mm)
+    engine_settings = dict(engine_settings or {})
+    if "mujoco" in engines:
+        from effgrasp.sim.mujoco_world import MujocoSettings
+
+        engine_settings = MujocoSettings.from_dict(engine_settings).to_dict()  # bad fields fail here
     if isinstance(grasps, (str, os.PathLike)):
         source = str(grasps)
         data = load_grasps(grasps)
@@ -244,8 +287,10 @@ def evaluate(
                 or _WORKER.protocol != protocol
                 or _WORKER.seed != int(seed)
                 or _WORKER.size_check != size_check
+                or _WORKER.engine != engine
+                or _WORKER.engine_settings != engine_settings
             ):
-                _init_worker(protocol.to_dict(), seed, size_check)
+                _init_worker(protocol.to_dict(), seed, size_check, engine, engine_settings)
             for task in tasks:
                 for i, r in _run_chunk(task):
                     results[i] = r
@@ -255,7 +300,8 @@ def evaluate(
                 "spawn"
             )  # fork after torch/OpenMP threads can deadlock
             with ctx.Pool(
-                workers, initializer=_init_worker, initargs=(protocol.to_dict(), seed, size_check)
+                workers, initializer=_init_worker,
+                initargs=(protocol.to_dict(), seed, size_check, engine, engine_settings),
             ) as pool:
                 for chunk_results in pool.imap_unordered(_run_chunk, tasks):
                     for i, r in chunk_results:
@@ -268,11 +314,15 @@ def evaluate(
         r for r in results
     ]  # every slot is filled: each task reports all its grasps
     cpu_seconds = float(sum(r.pop("_cpu_s", 0.0) for r in rows))
-    metrics = aggregate(rows, states, index, objects)
+    metrics = aggregate(rows, states, index, objects, valid_pen_mm=valid_pen_mm)
+    if len(engines) > 1:
+        add_engine_metrics(metrics, rows, states, index, objects, engines, valid_pen_mm)
     metrics.update(
         {
             "source": source,
             "protocol": protocol.to_dict(),
+            "engine": engine,
+            "engines": {name: engine_description(name, engine_settings) for name in engines},
             "hand": {**data.get("hand", {}), "simulated": urdf.description},
             "seed": int(seed),
             "workers": workers,

@@ -1,4 +1,15 @@
-"""Suc.6, Suc.1, Pen and Div from per-grasp simulation results."""
+"""Suc.6, Suc.1, Pen, Div and the strict `valid` rate from per-grasp simulation results.
+
+`valid`: the percentage of grasps that pass all six directions (Suc.6) *and* penetrate
+the object by less than `VALID_PEN_MM` (5 mm of Pen). DexGraspNet keeps a grasp only if
+both hold; Suc.6 alone can be bought with penetration (a hand pushed 1 cm into the
+object can be held by its own overlap). Why 5 mm: a touching grasp reads 0-1 mm (the
+wrap probes 0.5 mm, docs/sim_validation.md), the geometric noise of Pen is a few mm (the
+hand's collision hulls exceed the visual mesh by 3.5 mm at the 95th percentile, and the 4096
+object points lie ~3 mm apart on a 10 cm object), while a hand pushed 1 cm in
+reads ~10 mm: 5 mm sits above the noise and at half the jam. The embedded synthetic
+dataset was filtered with the same threshold (Suc.6 and Pen < 5 mm).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +17,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["aggregate", "diversity"]
+__all__ = ["VALID_PEN_MM", "aggregate", "diversity"]
+
+#: Pen threshold of the strict `valid` rate, mm (see the module docstring).
+VALID_PEN_MM = 5.0
 
 
 def diversity(
@@ -35,15 +49,18 @@ def diversity(
     return (float(np.mean(values)) if values else 0.0), len(values)
 
 
-def _summary(rows: Sequence[dict], q: np.ndarray, idx: np.ndarray) -> dict:
+def _summary(rows: Sequence[dict], q: np.ndarray, idx: np.ndarray, valid_pen_mm: float) -> dict:
     suc6 = np.array([r["suc6"] for r in rows], dtype=bool)
     suc1 = np.array([r["suc1"] for r in rows], dtype=bool)
-    pen = np.array([r["pen_mm"] for r in rows], dtype=np.float64)
+    pen = np.array([np.nan if r["pen_mm"] is None else r["pen_mm"] for r in rows], dtype=np.float64)
+    # A grasp whose Pen is unknown (NaN) is not valid.
+    valid = suc6 & (np.nan_to_num(pen, nan=np.inf) < valid_pen_mm)
     div, n_div = diversity(q, idx, suc6)
     return {
         "n": len(rows),
         "suc6": 100.0 * float(suc6.mean()) if len(rows) else 0.0,
         "suc1": 100.0 * float(suc1.mean()) if len(rows) else 0.0,
+        "valid": 100.0 * float(valid.mean()) if len(rows) else 0.0,
         # NaN marks a grasp whose Pen could not be computed (its error says why).
         "pen_mm": float(np.nanmean(pen)) if np.isfinite(pen).any() else None,
         "div": div,
@@ -57,6 +74,7 @@ def aggregate(
     states: np.ndarray,
     object_index: np.ndarray,
     objects: Sequence[dict],
+    valid_pen_mm: float = VALID_PEN_MM,
 ) -> dict:
     """Metrics of an evaluation.
 
@@ -73,14 +91,15 @@ def aggregate(
     """
     q = np.asarray(states, dtype=np.float64)[:, 9:]
     idx = np.asarray(object_index)
-    out = _summary(rows, q, idx)
+    out = _summary(rows, q, idx, valid_pen_mm)
+    out["valid_pen_mm"] = float(valid_pen_mm)
     per_object = []
     for k, entry in enumerate(objects):
         sel = np.flatnonzero(idx == k)
         if len(sel) == 0:
             continue
         row = {"name": entry["name"], "index": k}
-        row.update(_summary([rows[i] for i in sel], q[sel], idx[sel]))
+        row.update(_summary([rows[i] for i in sel], q[sel], idx[sel], valid_pen_mm))
         # How the object's mesh was made watertight (None when it failed to load).
         row["repair"] = next((rows[i]["object_repair"] for i in sel if rows[i].get("object_repair")), None)
         per_object.append(row)
