@@ -1,15 +1,61 @@
-"""Shared helpers of the evaluation callbacks: scheduling, failure isolation, object cache."""
+"""Shared helpers of the evaluation callbacks: scheduling, failure isolation, and the one
+object through which they pass results.
+
+The three evaluation callbacks read each other's results through `EvalResults`
+(`shared_results(trainer)`, one per trainer), never by importing each other, so the
+imports point one way only: every callback module imports `common`, none imports another
+callback module. Within an epoch the data flows
+GuidedSamplingCallback -> SimulationEvalCallback -> RerunTrajectoryCallback.
+"""
 
 from __future__ import annotations
 
 import functools
 import traceback
+import weakref
 from pathlib import Path
 
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_warn
 
-__all__ = ["due", "guarded", "run_dir"]
+__all__ = ["EvalResults", "due", "guarded", "run_dir", "shared_results"]
+
+
+class EvalResults:
+    """What the evaluation callbacks of one trainer share.
+
+    Attributes:
+        samples: written by GuidedSamplingCallback at the end of a validation epoch:
+            {"epoch", "objects", "files" {variant: grasp file}, "trajectories", "sampler",
+            "hand", "energy"}, or None.
+        simulations: written by SimulationEvalCallback: {"epoch", "engine", "metrics"
+            {variant: metrics dict}}, or None.
+        want_trajectories: set by RerunTrajectoryCallback (at setup) so that the sampler
+            keeps the ODE trajectories it records.
+    """
+
+    def __init__(self) -> None:
+        self.samples: dict | None = None
+        self.simulations: dict | None = None
+        self.want_trajectories = False
+
+    def samples_of(self, epoch: int) -> dict | None:
+        """The samples of `epoch`, or None if that epoch sampled nothing."""
+        return self.samples if self.samples is not None and self.samples["epoch"] == epoch else None
+
+    def simulations_of(self, epoch: int) -> dict | None:
+        """The simulation results of `epoch`, or None."""
+        return self.simulations if self.simulations is not None and self.simulations["epoch"] == epoch else None
+
+
+_SHARED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def shared_results(trainer: L.Trainer) -> EvalResults:
+    """The `EvalResults` of `trainer` (created on first use; freed with the trainer)."""
+    if trainer not in _SHARED:
+        _SHARED[trainer] = EvalResults()
+    return _SHARED[trainer]
 
 
 def due(trainer: L.Trainer, every_n_epochs: int) -> bool:

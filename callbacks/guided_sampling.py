@@ -5,7 +5,8 @@ samples `grasps_per_object` grasps with the module's sampler once per variant
 (`vanilla`: no guidance; `guided`: the configured guidance with the configured energy),
 logs the final grasps' energy terms (`val/<variant>/erf|spf|srf|total`) and the time per
 grasp, and writes one grasp file per variant into `<run dir>/samples/`. The simulation
-and rerun callbacks read what it produced (`latest`).
+and rerun callbacks read what it produced from `common.shared_results(trainer).samples`
+(also kept as `latest`).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import torch
 from effgrasp.energy import PhysicsEnergy
 from effgrasp.io.grasps import load_object, save_grasps
 
-from .common import due, guarded, run_dir
+from .common import due, guarded, run_dir, shared_results
 
 __all__ = ["GuidedSamplingCallback"]
 
@@ -40,7 +41,7 @@ class GuidedSamplingCallback(L.Callback):
         hand_urdf: the hand description of the dataset (None: gymnasium-robotics MJCF).
         seed: sampling seed (fixed, so epochs are comparable).
         keep_trajectories: keep ODE trajectories (set automatically when a
-            `RerunTrajectoryCallback` is present).
+            `RerunTrajectoryCallback` asks for them through `shared_results`).
     """
 
     def __init__(self, every_n_epochs: int = 5, split: str = "val", max_objects: int = 4, grasps_per_object: int = 8,
@@ -60,12 +61,6 @@ class GuidedSamplingCallback(L.Callback):
         self._hand = None
         self._objects: dict[str, object] = {}
 
-    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
-        from .rerun_trajectory import RerunTrajectoryCallback
-
-        if any(isinstance(cb, RerunTrajectoryCallback) for cb in trainer.callbacks):
-            self.keep_trajectories = True
-
     def hand(self, device: torch.device):
         if self._hand is None:
             from effgrasp.hand import ShadowHand
@@ -83,6 +78,8 @@ class GuidedSamplingCallback(L.Callback):
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if not due(trainer, self.every_n_epochs):
             return
+        shared = shared_results(trainer)
+        self.keep_trajectories = self.keep_trajectories or shared.want_trajectories
         dm = trainer.datamodule
         device = pl_module.device
         entries = [dict(name=o.name, mesh_path=o.mesh_path, scale=o.scale, **({"recipe": o.recipe} if o.recipe else {}))
@@ -91,7 +88,8 @@ class GuidedSamplingCallback(L.Callback):
         sampler = pl_module.sampler(nfe=self.nfe)
         out_dir = run_dir(trainer) / "samples"
         latest = {"epoch": trainer.current_epoch, "objects": entries, "files": {}, "trajectories": {},
-                  "sampler": sampler, "hand": hand, "energy": self.energy}
+                  "sampler": sampler, "hand": hand, "energy": self.energy,
+                  "grasps_per_object": self.grasps_per_object, "object_model": self.object_model}
         was_training = pl_module.training
         pl_module.eval()
         for variant, guidance in self.variants.items():
@@ -122,4 +120,4 @@ class GuidedSamplingCallback(L.Callback):
             latest["trajectories"][variant] = trajs
         if was_training:
             pl_module.train()
-        self.latest = latest
+        self.latest = shared.samples = latest

@@ -3,7 +3,8 @@
 For one validation object and a few of its grasps (from `GuidedSamplingCallback`), it
 writes `<run dir>/rerun/epochNNN_<variant>.rrd`: the object mesh, each hand at every ODE
 step on the `flow_step` timeline, the energy terms per step as scalar series, and the
-final simulation verdict when `SimulationEvalCallback` ran. Headless: files only;
+final simulation verdict when `SimulationEvalCallback` ran (both read from
+`common.shared_results(trainer)`). Headless: files only;
 `rerun FILE.rrd` plays one back.
 """
 
@@ -14,9 +15,7 @@ import torch
 
 from effgrasp.viz import write_trajectory_recording
 
-from .common import guarded, run_dir
-from .guided_sampling import GuidedSamplingCallback
-from .sim_eval import SimulationEvalCallback
+from .common import guarded, run_dir, shared_results
 
 __all__ = ["RerunTrajectoryCallback"]
 
@@ -38,19 +37,21 @@ class RerunTrajectoryCallback(L.Callback):
         self.n_grasps, self.mode = int(n_grasps), mode
         self.written: list = []
 
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        shared_results(trainer).want_trajectories = True  # the sampler keeps its trajectories
+
     @torch.no_grad()
     @guarded("rerun_trajectory")
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        sampling = next((cb for cb in trainer.callbacks if isinstance(cb, GuidedSamplingCallback)), None)
-        if sampling is None or sampling.latest is None or sampling.latest["epoch"] != trainer.current_epoch:
+        shared = shared_results(trainer)
+        latest = shared.samples_of(trainer.current_epoch)
+        if latest is None:
             return
-        latest = sampling.latest
-        sim = next((cb for cb in trainer.callbacks if isinstance(cb, SimulationEvalCallback)), None)
-        sim_latest = sim.latest if sim is not None and sim.latest and sim.latest["epoch"] == latest["epoch"] else None
+        sim_latest = shared.simulations_of(latest["epoch"])
         entry = latest["objects"][self.object_index]
-        obj = sampling.object_model(entry, pl_module.device)
+        obj = latest["object_model"](entry, pl_module.device)
         hand, energy = latest["hand"], latest["energy"]
-        per = sampling.grasps_per_object
+        per = latest["grasps_per_object"]
         for variant in self.variants:
             trajs = latest["trajectories"].get(variant)
             if not trajs or trajs[self.object_index] is None:

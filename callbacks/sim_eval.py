@@ -1,21 +1,24 @@
-"""SimulationEvalCallback: the pybullet evaluation of the grasps `GuidedSamplingCallback` wrote.
+"""SimulationEvalCallback: the simulated evaluation of the grasps `GuidedSamplingCallback` wrote.
 
-Logs `val/<variant>/suc6|suc1|pen_mm|div` for every variant and `val/suc6`, `val/suc1`,
-`val/pen_mm`, `val/div` for the primary one (the guided variant when present), so that
-`ModelCheckpoint(monitor="val/suc6", mode="max")` can select checkpoints. Metrics JSON
-is written next to each grasp file.
+Logs `val/<variant>/suc6|suc1|pen_mm|div|valid` for every variant and `val/suc6`,
+`val/suc1`, `val/pen_mm`, `val/div`, `val/valid` for the primary one (the guided variant
+when present), so that `ModelCheckpoint(monitor="val/suc6", mode="max")` can select
+checkpoints. `engine` picks the physics engine ("pybullet", "mujoco" or "both"; with
+"both" the unprefixed metrics are pybullet's, and `val/<variant>/suc6_mujoco`,
+`val/<variant>/suc6_pybullet` and `val/<variant>/agreement` are logged beside them).
+Metrics JSON is written next to each grasp file. The samples come from, and the
+results go to, `common.shared_results(trainer)`.
 """
 
 from __future__ import annotations
 
 import lightning as L
 
-from .common import guarded
-from .guided_sampling import GuidedSamplingCallback
+from .common import guarded, shared_results
 
 __all__ = ["SimulationEvalCallback"]
 
-METRICS = ("suc6", "suc1", "pen_mm", "div")
+METRICS = ("suc6", "suc1", "pen_mm", "div", "valid")
 
 
 class SimulationEvalCallback(L.Callback):
@@ -26,11 +29,18 @@ class SimulationEvalCallback(L.Callback):
         primary: the variant whose metrics are logged without prefix ("guided", or
             "vanilla" when there is no guidance).
         protocol: overrides of `effgrasp.sim.SimProtocol` fields (dict).
+        engine: "pybullet", "mujoco" or "both" (`effgrasp.sim.evaluate`'s engine).
+        engine_settings: overrides of `effgrasp.sim.mujoco_world.MujocoSettings` (dict).
     """
 
-    def __init__(self, workers: int | None = None, primary: str = "guided", protocol: dict | None = None) -> None:
+    def __init__(self, workers: int | None = None, primary: str = "guided", protocol: dict | None = None,
+                 engine: str = "pybullet", engine_settings: dict | None = None) -> None:
         super().__init__()
+        from effgrasp.sim.engines import engine_names
+
+        engine_names(engine)  # an unknown engine fails when the callback is built
         self.workers, self.primary, self.protocol = workers, primary, dict(protocol or {})
+        self.engine, self.engine_settings = engine, dict(engine_settings or {})
         self.latest: dict | None = None
         self._done_epoch: int | None = None
 
@@ -38,23 +48,29 @@ class SimulationEvalCallback(L.Callback):
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         from effgrasp.sim import SimProtocol, evaluate, write_json
 
-        sampling = next((cb for cb in trainer.callbacks if isinstance(cb, GuidedSamplingCallback)), None)
-        if sampling is None or sampling.latest is None or sampling.latest["epoch"] != trainer.current_epoch:
+        shared = shared_results(trainer)
+        samples = shared.samples_of(trainer.current_epoch)
+        if samples is None:
             return
         if self._done_epoch == trainer.current_epoch:
             return
         protocol = SimProtocol(**self.protocol)
         results = {}
-        for variant, path in sampling.latest["files"].items():
-            metrics = evaluate(path, workers=self.workers, protocol=protocol, per_grasp=True, progress=False)
+        for variant, path in samples["files"].items():
+            metrics = evaluate(path, workers=self.workers, protocol=protocol, per_grasp=True, progress=False,
+                               engine=self.engine, engine_settings=self.engine_settings)
             write_json(metrics, path.with_suffix(".metrics.json"))
             results[variant] = metrics
             for key in METRICS:
                 if metrics.get(key) is not None:
                     pl_module.log(f"val/{variant}/{key}", float(metrics[key]))
+            for name in metrics.get("engines", {}) if len(metrics.get("engines", {})) > 1 else ():
+                pl_module.log(f"val/{variant}/suc6_{name}", float(metrics[f"suc6_{name}"]))
+            if metrics.get("agreement", {}).get("agreement") is not None:
+                pl_module.log(f"val/{variant}/agreement", float(metrics["agreement"]["agreement"]))
         primary = self.primary if self.primary in results else next(iter(results))
         for key in METRICS:
             if results[primary].get(key) is not None:
                 pl_module.log(f"val/{key}", float(results[primary][key]))
-        self.latest = {"epoch": trainer.current_epoch, "metrics": results}
+        self.latest = shared.simulations = {"epoch": trainer.current_epoch, "engine": self.engine, "metrics": results}
         self._done_epoch = trainer.current_epoch

@@ -242,3 +242,27 @@ def test_mujoco_verdicts_identical_for_1_and_2_workers(tmp_path, box, probes):
     fresh = world.run_grasp(probes["open"], "box").displacement
     world.run_grasp(probes["wrap"], "box")
     assert world.run_grasp(probes["open"], "box").displacement == fresh
+
+
+def test_callbacks_read_each_other_through_common_only():
+    """The evaluation callbacks share results through `callbacks.common.EvalResults`:
+    no callback module imports another one (the imports used to form a circle)."""
+    import ast
+    from pathlib import Path
+
+    import callbacks
+    from callbacks import SimulationEvalCallback
+
+    root = Path(callbacks.__file__).parent
+    modules = {p.stem for p in root.glob("*.py")} - {"__init__", "common"}
+    for stem in modules:
+        tree = ast.parse((root / f"{stem}.py").read_text())
+        imported = {
+            (node.module or "").split(".")[-1]
+            for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and (node.level > 0 or (node.module or "").startswith("callbacks"))
+        }
+        assert not imported & modules, (stem, imported & modules)
+    assert SimulationEvalCallback(engine="both").engine == "both"
+    with pytest.raises(ValueError, match="engine"):
+        SimulationEvalCallback(engine="physx")
