@@ -1,7 +1,8 @@
 """Benchmark and validation of the pybullet grasp evaluator.
 
-- `run(n_grasps, workers)`: simulated grasps per second (the `sim` entry of effgrasp-bench).
-  The grasps are the probe grasps of `probe_file` (good, bad and borderline, on
+- `run(n_grasps, workers)`: simulated grasps per second (the `sim` entry of effgrasp-bench),
+  pybullet's at the top level and MuJoCo's under `mujoco` (`engine_throughput`, same
+  grasps, run after pybullet's). The grasps are the probe grasps of `probe_file` (good, bad and borderline, on
   procedural objects) repeated with small random perturbations, a mix of contact-rich
   and contact-free tests like a sampler's output.
 - `power_file(path)`: the 32 closed-finger power grasps of issue 11, touching, pushed
@@ -31,6 +32,7 @@ import numpy as np
 __all__ = [
     "DEFAULT_OBJECTS",
     "POWER_VARIANTS",
+    "engine_throughput",
     "power_file",
     "probe_file",
     "run",
@@ -207,7 +209,8 @@ def _perturbed(data: dict, n: int, seed: int) -> dict:
 
 
 def run(
-    n_grasps: int = 200, workers: int = 2, seed: int = 0, objects=DEFAULT_OBJECTS
+    n_grasps: int = 200, workers: int = 2, seed: int = 0, objects=DEFAULT_OBJECTS,
+    engines=("pybullet", "mujoco"),
 ) -> dict:
     """Simulated grasps per second with `workers` processes (including their start-up).
 
@@ -216,21 +219,35 @@ def run(
         workers: worker processes.
         seed: seed of the perturbations.
         objects: (family, seed) pairs of the probe objects.
+        engines: the engines timed, one after the other on the same grasps; the first
+            one's figures are the top-level keys, each other's under its name.
 
     Returns:
         JSON-serialisable dict: grasps_per_second, seconds, n_grasps, workers,
-        seconds_per_grasp_per_worker, suc6, suc1, pen_mm, setup_s (probe building).
+        seconds_per_grasp_per_worker, suc6, suc1, pen_mm, setup_s (probe building),
+        engine, and e.g. `mujoco`: the same figures for MuJoCo.
     """
     from effgrasp.io import load_grasps
-    from effgrasp.sim import evaluate
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         path, _ = probe_file(Path(tmp) / "probes.pt", objects=objects)
         data = _perturbed(load_grasps(path), n_grasps, seed)
     setup = time.perf_counter() - t0
-    metrics = evaluate(data, workers=workers, progress=False)
+    out = {**engine_throughput(data, workers, engines[0]), "setup_s": setup}
+    for name in engines[1:]:
+        out[name] = engine_throughput(data, workers, name)
+    return out
+
+
+def engine_throughput(data: dict, workers: int, engine: str) -> dict:
+    """One engine's throughput and scores on the grasps `data` (see `run`)."""
+    from effgrasp.sim import evaluate
+
+    n_grasps = len(data["states"])
+    metrics = evaluate(data, workers=workers, progress=False, engine=engine)
     return {
+        "engine": engine,
         "n_grasps": n_grasps,
         "workers": metrics["workers"],
         "seconds": metrics["seconds"],
@@ -247,9 +264,9 @@ def run(
         "target_grasps_per_second": 10.0,
         "suc6": metrics["suc6"],
         "suc1": metrics["suc1"],
+        "valid": metrics["valid"],
         "pen_mm": metrics["pen_mm"],
         "errors": metrics["errors"],
-        "setup_s": setup,
     }
 
 
@@ -427,6 +444,7 @@ def main(argv=None) -> int:
     b = sub.add_parser("bench")
     b.add_argument("--n", type=int, default=200)
     b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--engines", default="pybullet,mujoco", help="comma-separated engines to time")
     v = sub.add_parser("validate")
     v.add_argument(
         "--grasps",
@@ -445,7 +463,7 @@ def main(argv=None) -> int:
     pw.add_argument("out")
     args = parser.parse_args(argv)
     if args.cmd == "bench":
-        print(json.dumps(run(args.n, args.workers), indent=2))
+        print(json.dumps(run(args.n, args.workers, engines=tuple(args.engines.split(","))), indent=2))
     elif args.cmd == "power":
         path, labels = power_file(args.out)
         print(f"wrote {len(labels)} power grasps to {path}")
