@@ -6,6 +6,7 @@
     effgrasp-data export data/synthetic --split test --limit 64 --out gt.pt   # then effgrasp-eval gt.pt
     effgrasp-data export /data/DexGraspNet --dataset dexgraspnet --split test --out gt.pt
     effgrasp-data mesh can.obj --scale 0.001 --out can_repaired.obj   # what will be done to a mesh
+    effgrasp-data verify data/synthetic --engine both [--apply]        # re-simulate under today's protocol
 """
 
 from __future__ import annotations
@@ -49,6 +50,17 @@ def build_parser() -> argparse.ArgumentParser:
     inspect = sub.add_parser("inspect", help="counts, splits, yield and a per-family table")
     inspect.add_argument("dir")
     inspect.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic")
+    verify = sub.add_parser("verify", help="re-simulate every grasp of a synthetic dataset under today's protocol "
+                                           "(resumable); --apply keeps what is still valid")
+    verify.add_argument("dir")
+    verify.add_argument("--engine", choices=("pybullet", "mujoco", "both"), default="both")
+    verify.add_argument("--workers", type=int, default=2)
+    verify.add_argument("--chunk", type=int, default=480, help="grasps per resumable chunk")
+    verify.add_argument("--work-dir", default=None, help="chunk results (default logs/reverify/<dir name>)")
+    verify.add_argument("--apply", action="store_true",
+                        help="rewrite the grasp file and manifest, keeping the grasps valid in every engine")
+    verify.add_argument("--json", default=None, help="also write the report here")
+    verify.add_argument("--no-progress", action="store_true")
     mesh = sub.add_parser("mesh", help="check a mesh before use: extents, closed or not, the repair, volume, "
                                        "proxy-to-source distance")
     mesh.add_argument("mesh", help="mesh file (.obj, .stl, .ply, .glb, .gltf, .off)")
@@ -158,6 +170,18 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps({k: manifest[k] for k in ("counts", "yield", "build_seconds_this_run")}, indent=1))
         elif args.command == "inspect":
             _print_inspect(inspect_dataset(args.dir, args.dataset))
+        elif args.command == "verify":
+            from effgrasp.synth.reverify import apply_reverification, reverify
+
+            report = reverify(args.dir, engine=args.engine, workers=args.workers, chunk=args.chunk,
+                              work_dir=args.work_dir, progress=not args.no_progress)
+            if args.apply:
+                report["manifest_reverified"] = apply_reverification(args.dir, report)["reverified"]
+            if args.json:
+                from effgrasp.sim import write_json
+
+                write_json(report, args.json)
+            print(json.dumps({k: v for k, v in report.items() if k != "protocol"}, indent=1))
         elif args.command == "mesh":
             from effgrasp.objects.check import check_mesh, format_check
 

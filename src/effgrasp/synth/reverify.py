@@ -1,0 +1,210 @@
+"""Re-verify a synthetic-layout dataset under today's protocol, with one or both engines.
+
+    effgrasp-data verify data/synthetic --engine both            # report only (resumable)
+    effgrasp-data verify data/synthetic --engine both --apply    # then keep what still holds
+
+The dataset's grasps were verified when it was built (``metadata[i]["suc6"]``, Pen under
+``max_pen_mm``). When the evaluator changes, this simulates every grasp again in chunks;
+each chunk's verdicts are written to ``<work_dir>/<key>/chunk_NNN.json`` (``key``: a hash
+of the protocol, the engines and the grasps), so an interrupted run resumes where it
+stopped. The report says how many grasps each engine still passes, which changed, and
+why (the first direction that failed, or the settle step). ``--apply`` keeps the grasps
+that are *valid* in every engine run (Suc.6 and Pen under ``max_pen_mm``), records the new
+verdicts in each kept grasp's metadata (``reverified``), and rewrites the grasp file and
+the manifest atomically; the recipes, splits and point clouds are untouched.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import torch
+
+__all__ = ["apply_reverification", "reverify"]
+
+GRASP_FILE = "synthetic_shadowhand.pt"
+
+
+def _atomic_json(path: Path, obj: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=1, allow_nan=False)
+    os.replace(tmp, path)
+
+
+def _grasps(root: Path) -> tuple[torch.Tensor, list[str], list[dict], list[dict]]:
+    """States (N, 33), object names, the file's metadata entries and the object entries."""
+    from data_modules.synthetic import SyntheticDataModule
+    from effgrasp.io.dga import read_dga_grasps
+
+    dm = SyntheticDataModule(root=root)
+    records = read_dga_grasps(root / GRASP_FILE)
+    metadata = torch.load(root / GRASP_FILE, map_location="cpu", weights_only=False)["metadata"]
+    entries = {}
+    for split in ("train", "val", "test"):
+        for e in dm.objects(split):
+            entries[e.name] = dict(name=e.name, mesh_path=e.mesh_path, scale=e.scale,
+                                   **({"recipe": e.recipe} if e.recipe else {}))
+    return records.states, list(records.object_names), metadata, [entries[n] for n in sorted(entries)]
+
+
+def _failure_reason(verdict: dict) -> str:
+    if verdict.get("error"):
+        return "error"
+    for d, ok in verdict["directions"].items():
+        if not ok:
+            return f"first failed {d}"
+    return "passed"
+
+
+def reverify(root: str | Path, engine: str = "both", workers: int = 2, chunk: int = 480,
+             work_dir: str | Path | None = None, progress: bool = True) -> dict:
+    """Simulate every grasp of the dataset at ``root`` again; returns the report.
+
+    Args:
+        root: dataset folder (``synthetic_shadowhand.pt``, ``objects.json``, ...).
+        engine: "pybullet", "mujoco" or "both".
+        workers: simulator processes.
+        chunk: grasps per resumable chunk.
+        work_dir: where chunk results go (default ``<root>/../.reverify`` is avoided:
+            ``logs/reverify/<dataset name>``).
+        progress: a progress bar over chunks.
+
+    Returns:
+        JSON-safe report: ``n``, ``engines``, per engine ``suc6``/``valid`` counts and
+        percentages, ``changed`` (grasps the build passed that now fail) with reasons
+        and families, ``agreement`` between the engines, ``seconds``, ``key``,
+        ``per_grasp_file`` (the merged verdicts).
+    """
+    from tqdm.auto import tqdm
+
+    from effgrasp.sim import SimProtocol, evaluate
+    from effgrasp.sim.agreement import compare
+    from effgrasp.sim.engines import engine_names
+    from effgrasp.sim.metrics import VALID_PEN_MM
+
+    root = Path(root)
+    names = engine_names(engine)
+    states, object_names, metadata, objects = _grasps(root)
+    index_of = {o["name"]: i for i, o in enumerate(objects)}
+    object_index = torch.tensor([index_of[n] for n in object_names])
+    manifest = json.loads((root / "manifest.json").read_text())
+    max_pen = float(manifest.get("config", {}).get("max_pen_mm", VALID_PEN_MM))
+    h = hashlib.sha256()
+    h.update(states.numpy().tobytes())
+    h.update(json.dumps([SimProtocol().to_dict(), list(names)], sort_keys=True).encode())
+    key = h.hexdigest()[:16]
+    work = Path(work_dir) if work_dir else Path("logs") / "reverify" / root.name
+    work = work / key
+    n = len(states)
+    order = np.argsort(object_index.numpy(), kind="stable")  # chunks hold few objects
+    chunks = [order[i : i + chunk] for i in range(0, n, chunk)]
+    verdicts: list[dict | None] = [None] * n
+    start = time.perf_counter()
+    bar = tqdm(total=n, desc="re-verifying", unit="grasp", disable=not progress)
+    for c, sel in enumerate(chunks):
+        path = work / f"chunk_{c:03d}.json"
+        if path.is_file():
+            rows = json.loads(path.read_text())["rows"]
+        else:
+            data = {"format": "effgrasp.grasps/1", "states": states[sel], "object_index": object_index[sel],
+                    "objects": objects, "meta": {}}
+            m = evaluate(data, workers=workers, per_grasp=True, progress=False, engine=engine)
+            rows = []
+            for r in m["per_grasp"]:
+                per_engine = r.get("engines") or {names[0]: r}
+                rows.append({"pen_mm": r["pen_mm"], **{
+                    e: {"suc6": bool(v["suc6"]), "suc1": bool(v["suc1"]), "directions": v["directions"],
+                        "error": v.get("error")} for e, v in per_engine.items()}})
+            _atomic_json(path, {"key": key, "indices": sel.tolist(), "rows": rows})
+        for i, r in zip(sel.tolist(), rows):
+            verdicts[i] = r
+        bar.update(len(sel))
+    bar.close()
+    seconds = time.perf_counter() - start
+    recipes = json.loads((root / "objects.json").read_text())
+    pen = np.array([np.inf if v["pen_mm"] is None else v["pen_mm"] for v in verdicts])
+    report: dict = {"root": str(root), "n": n, "engines": list(names), "key": key, "max_pen_mm": max_pen,
+                    "protocol": SimProtocol().to_dict(), "seconds_this_run": seconds, "work_dir": str(work)}
+    valid_all = np.ones(n, dtype=bool)
+    for e in names:
+        suc6 = np.array([v[e]["suc6"] for v in verdicts])
+        valid = suc6 & (pen < max_pen)
+        valid_all &= valid
+        built = np.array([bool(m.get("suc6", True)) for m in metadata])
+        changed = np.flatnonzero(built & ~valid)
+        report[e] = {
+            "suc6": int(suc6.sum()), "suc6_percent": 100.0 * float(suc6.mean()),
+            "valid": int(valid.sum()), "valid_percent": 100.0 * float(valid.mean()),
+            "changed": int(len(changed)),
+            "changed_reasons": dict(Counter(
+                "pen over max_pen_mm" if verdicts[i][e]["suc6"] else _failure_reason(verdicts[i][e])
+                for i in changed).most_common()),
+            "changed_by_family": dict(Counter(recipes[object_names[i]]["family"] for i in changed).most_common()),
+            "changed_by_split": dict(Counter(recipes[object_names[i]]["split"] for i in changed).most_common()),
+        }
+    report["valid_in_every_engine"] = int(valid_all.sum())
+    if len(names) == 2:
+        report["agreement"] = compare([v[names[0]]["suc6"] for v in verdicts], [v[names[1]]["suc6"] for v in verdicts],
+                                      names=tuple(names))
+    merged = work / "verdicts.json"
+    _atomic_json(merged, {"key": key, "engines": list(names), "rows": verdicts})
+    report["per_grasp_file"] = str(merged)
+    return report
+
+
+def apply_reverification(root: str | Path, report: dict) -> dict:
+    """Keep the grasps valid in every engine of ``report``; rewrite the grasp file and manifest.
+
+    Returns:
+        The new manifest (its ``reverified`` entry says what was kept and why).
+    """
+    from effgrasp.io.dga import read_dga_grasps, write_dga_grasps
+    from effgrasp.io.dga import atomic_write_bytes
+
+    root = Path(root)
+    verdicts = json.loads(Path(report["per_grasp_file"]).read_text())["rows"]
+    data = torch.load(root / GRASP_FILE, map_location="cpu", weights_only=False)
+    records = read_dga_grasps(root / GRASP_FILE)
+    if len(verdicts) != len(records):
+        raise ValueError(f"{report['per_grasp_file']}: {len(verdicts)} verdicts for {len(records)} grasps; re-run verify")
+    names = report["engines"]
+    max_pen = report["max_pen_mm"]
+    keep = [i for i, v in enumerate(verdicts)
+            if v["pen_mm"] is not None and v["pen_mm"] < max_pen and all(v[e]["suc6"] for e in names)]
+    extras = []
+    for i in keep:
+        entry = {k: v for k, v in data["metadata"][i].items()
+                 if k not in ("rotations", "joint_positions", "translations", "object_name", "scale")}
+        entry["reverified"] = {"key": report["key"], "pen_mm": verdicts[i]["pen_mm"],
+                               **{e: verdicts[i][e]["suc6"] for e in names}}
+        extras.append(entry)
+    info = dict(data["info"])
+    write_dga_grasps(root / GRASP_FILE, records.states[keep], [records.object_names[i] for i in keep], 1.0,
+                     info=info, extra_fields=extras)
+    manifest = json.loads((root / "manifest.json").read_text())
+    counts = Counter(records.object_names[i] for i in keep)
+    recipes = json.loads((root / "objects.json").read_text())
+    splits = {s: [n for n, r in recipes.items() if r["split"] == s] for s in ("train", "val", "test")}
+    manifest["counts"]["grasps"] = len(keep)
+    manifest["counts"]["grasps_per_split"] = {s: sum(counts[n] for n in v) for s, v in splits.items()}
+    manifest["yield"]["verified"] = len(keep)
+    manifest["yield"]["verified_per_optimised"] = len(keep) / max(1, manifest["yield"]["optimised"])
+    manifest["reverified"] = {
+        "engines": names, "protocol": report["protocol"], "key": report["key"], "before": len(records),
+        "kept": len(keep), "dropped": len(records) - len(keep),
+        "rule": f"Suc.6 in {' and '.join(names)} and Pen < {max_pen} mm",
+        "changed": {e: {k: report[e][k] for k in ("changed", "changed_reasons", "changed_by_family")} for e in names},
+        "objects_without_grasps": sorted(n for n in recipes if counts[n] == 0),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    atomic_write_bytes(root / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
+    return manifest
