@@ -196,3 +196,25 @@ def test_benchmark_runs_and_is_json() -> None:
     assert out["n_queries"] == 20_000 and out["grid_resolution"] == [16, 16, 16] and out["sdf_queries_per_s"] > 0
     # A 16^3 grid (7 mm spacing) cannot resolve the mug's 5-8 mm wall: no accuracy check here.
     assert 0.0 <= out["near_surface_sign_agreement"] <= 1.0
+
+
+def test_lipschitz_bound_holds_inside_outside_and_across_the_box(sphere: ObjectModel, box: ObjectModel) -> None:
+    """The energies' culling relies on |sdf(p) - sdf(q)| <= L |p - q| everywhere (issue 12)."""
+    for obj in (sphere, box):
+        grid = obj.sdf_grid
+        lip = grid.lipschitz
+        assert 1.0 < lip < 3 ** 0.5 + 1e-2  # exact node distances: at most sqrt(3), up to rounding
+        p = points_in_box(grid.lower - 0.06, grid.upper + 0.06, 20_000)
+        q = p + 0.01 * torch.randn(p.shape, generator=torch.Generator().manual_seed(1))
+        gap = (obj.sdf(p) - obj.sdf(q)).abs() - lip * (p - q).norm(dim=-1)
+        assert float(gap.max()) <= 1e-6
+
+
+def test_grid_error_bound_against_exact_distances(sphere: ObjectModel) -> None:
+    from effgrasp.energy.cull import grid_error
+    from effgrasp.objects.sdf import exact_signed_distance
+
+    grid = sphere.sdf_grid
+    p = points_in_box(grid.lower, grid.upper, 5_000)
+    exact = torch.from_numpy(exact_signed_distance(sphere.mesh, p.double().numpy())).float()
+    assert float((sphere.sdf(p) - exact).abs().max()) <= grid_error(sphere) + 1e-6

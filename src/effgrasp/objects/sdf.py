@@ -148,7 +148,8 @@ class SDFGrid:
         self.upper = np.asarray(upper, dtype=np.float64).reshape(3)
         self.build_seconds = float(build_seconds)
         # Copies per (device, dtype), made on first use, so queries never pay a transfer.
-        self._copies: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+        self._copies: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, ...]] = {}
+        self._lipschitz: float | None = None
 
     @property
     def resolution(self) -> tuple[int, int, int]:
@@ -258,14 +259,40 @@ class SDFGrid:
         self._on(torch.device(device), dtype)
         return self
 
-    def _on(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _on(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(1, 1, D, H, W) volume, the box's (3,) lower and upper corners and the (3,)
+        factor 2 / (upper - lower), on ``device`` in ``dtype``."""
         key = (device, dtype)
         if key not in self._copies:
             volume = self.values.to(device=device, dtype=dtype)[None, None]  # (1, 1, D, H, W)
             lower = torch.as_tensor(self.lower, device=device, dtype=dtype)
             upper = torch.as_tensor(self.upper, device=device, dtype=dtype)
-            self._copies[key] = (volume, lower, upper)
+            self._copies[key] = (volume, lower, upper, 2.0 / (upper - lower))
         return self._copies[key]
+
+    @property
+    def lipschitz(self) -> float:
+        """A Lipschitz constant of the field :meth:`__call__` answers, everywhere in space.
+
+        Inside a cell the trilinear interpolant's partial derivative along axis ``a`` is a
+        weighted mean of the node differences along ``a`` divided by the spacing, so it
+        is at most ``L_a = max |v[i+1] - v[i]| / h_a`` (1 for exact distances, a hair
+        more after float32 rounding), and ``|grad| <= sqrt(L_x^2 + L_y^2 + L_z^2)``.
+        Outside the box the gradient of ``|p - c| + grid(c)`` is a unit vector on the
+        clamped axes plus the grid's partials on the free ones (at most two), so
+        ``|grad|^2 <= 1 + sum L_a^2 - min L_a^2``. The field is continuous and piecewise
+        smooth, so the larger of the two bounds holds between any two points: sqrt(3)
+        for an exact grid. Culling in `effgrasp.energy` relies on it
+        (``sdf(p) >= sdf(c) - lipschitz * |p - c|``).
+        """
+        if self._lipschitz is None:
+            v = self.values.double()
+            h = self.spacing  # along x, y, z = dims 2, 1, 0 of values
+            la = [float((v.diff(dim=dim).abs().max() / h[axis]).item()) if v.shape[dim] > 1 else 0.0
+                  for axis, dim in ((0, 2), (1, 1), (2, 0))]
+            sq = [x * x for x in la]
+            self._lipschitz = float(np.sqrt(max(sum(sq), 1.0 + sum(sq) - min(sq))))
+        return self._lipschitz
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:
         """Signed distance at ``points``.
@@ -278,14 +305,21 @@ class SDFGrid:
             respect to ``points``.
         """
         check_points(points)
-        volume, lower, upper = self._on(points.device, points.dtype)
+        volume, lower, upper, factor = self._on(points.device, points.dtype)
         flat = points.reshape(-1, 3)
         if flat.shape[0] == 0:
             return points.new_zeros(points.shape[:-1])
-        clamped = torch.maximum(torch.minimum(flat, upper), lower)
+        clamped = torch.clamp(flat, lower, upper)
         to_box = torch.linalg.vector_norm(flat - clamped, dim=-1)  # 0 inside the box
-        # align_corners=True: -1 and +1 are the centres of the first and last nodes.
-        unit = (clamped - lower) * (2.0 / (upper - lower)) - 1.0
+        # align_corners=True: -1 and +1 are the centres of the first and last nodes. The
+        # float ops (and so every rounding) are the same as ever: the energies' culled
+        # lookups reproduce whole-hand lookups bit for bit (the SPF's Top-K can flip on
+        # a 1e-9 m change, and a flip moves the SPF by up to the cloud's spacing / K).
+        unit = clamped - lower
+        if not unit.requires_grad:
+            unit = unit.mul_(factor).sub_(1.0)
+        else:
+            unit = unit * factor - 1.0
         inside = F.grid_sample(
             volume, unit.view(1, -1, 1, 1, 3), mode="bilinear", padding_mode="border", align_corners=True
         ).view(-1)
