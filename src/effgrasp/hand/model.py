@@ -26,6 +26,11 @@ __all__ = ["HandModel", "HandPoints", "ShadowHand", "DEFAULT_TRANSLATION_BOUNDS"
 #: up to ~20 cm across, so +-0.3 m covers every grasp with margin.
 DEFAULT_TRANSLATION_BOUNDS = (-0.3, 0.3)
 _MIN_POINTS_PER_LINK = 8
+#: Most surface points per culling sphere (`HandModel.sphere_radius`): 2048 points on the
+#: ShadowHand give 100 spheres of median radius 13 mm, split in 378 sub-spheres of at most
+#: `SUBSPHERE_POINTS` (median radius 7 mm).
+SPHERE_POINTS = 32
+SUBSPHERE_POINTS = 8
 
 
 def _allocate_by_area(areas: np.ndarray, total: int, minimum: int) -> np.ndarray:
@@ -50,11 +55,17 @@ class HandPoints:
         surface: (..., N, 3) surface points.
         keypoints: (..., M, 3) keypoints.
         palm: (..., 3) palm centre.
+        spheres: (..., C, 3) centres of the surface-point clusters (`HandModel.sphere_radius`,
+            `HandModel.sphere_members`), when asked for; else None.
+        subspheres: (..., C2, 3) centres of their sub-clusters (`HandModel.subsphere_radius`),
+            when asked for; else None.
     """
 
     surface: torch.Tensor
     keypoints: torch.Tensor
     palm: torch.Tensor
+    spheres: torch.Tensor | None = None
+    subspheres: torch.Tensor | None = None
 
 
 class HandModel:
@@ -100,6 +111,7 @@ class HandModel:
         self._links = [name for name in description.link_meshes if name in self._frame_index]
         self._link_frames = torch.tensor([self._frame_index[n] for n in self._links], device=self.device)
         self._sample_surface(n_surface_points, seed)
+        self._build_spheres()
         self._build_keypoints()
         self.set_bounds(translation_bounds, joint_bounds)
 
@@ -120,6 +132,95 @@ class HandModel:
         self._normal_local_t = [torch.from_numpy(n.T.copy()).to(self.device) for n in nrm]
         #: (N,) index into `surface_links` of the link that owns each surface point.
         self.surface_link_index = torch.from_numpy(np.concatenate(owner)).to(self.device)
+        # Homogeneous local points (n_link, 4) = [x, y, z, 1]: one GEMM poses them.
+        self._surface_local_h = [torch.cat([p.T, torch.ones(p.shape[1], 1, dtype=p.dtype, device=p.device)], dim=1)
+                                 for p in self._surface_local_t]
+        self._normal_local_h = [torch.cat([n.T, torch.zeros(n.shape[1], 1, dtype=n.dtype, device=n.device)], dim=1)
+                                for n in self._normal_local_t]
+
+    def _build_spheres(self, max_points: int = SPHERE_POINTS, sub_points: int = SUBSPHERE_POINTS) -> None:
+        """Bounding spheres of small clusters of each link's surface points, in two levels.
+
+        Each link's points are split by recursive bisection along the longest side of
+        their bounding box until a cluster holds at most `max_points` (a sphere), and
+        each sphere's points again until at most `sub_points` (its sub-spheres). A
+        sphere is the cluster's bounding-box centre and the largest distance from it to
+        a member. The energies cull with them (`effgrasp.energy.cull`): a field that is
+        L-Lipschitz changes by at most L * radius over a sphere, so one lookup at the
+        centre bounds every member.
+        """
+
+        def split(pts: np.ndarray, group: np.ndarray, most: int) -> list[np.ndarray]:
+            out, stack = [], [group]
+            while stack:
+                g = stack.pop()
+                if len(g) <= most:
+                    out.append(g)
+                    continue
+                sub = pts[g]
+                axis = int(np.argmax(np.ptp(sub, axis=0)))
+                order = g[np.argsort(sub[:, axis], kind="stable")]
+                half = len(order) // 2
+                stack += [order[half:], order[:half]]
+            return out
+
+        def sphere(pts: np.ndarray) -> tuple[np.ndarray, float]:
+            centre = (pts.min(axis=0) + pts.max(axis=0)) / 2.0
+            return centre, float(np.linalg.norm(pts - centre, axis=1).max())
+
+        levels = {1: ([], [], [], []), 2: ([], [], [], [])}  # centre, radius, link, global members
+        parent, offset = [], 0
+        for li, local_t in enumerate(self._surface_local_t):
+            pts = local_t.T.double().cpu().numpy()
+            for group in split(pts, np.arange(len(pts)), max_points):
+                for lvl, g in [(1, group)] + [(2, s) for s in split(pts, group, sub_points)]:
+                    c, r = sphere(pts[g])
+                    levels[lvl][0].append(c)
+                    levels[lvl][1].append(r)
+                    levels[lvl][2].append(li)
+                    levels[lvl][3].append(g + offset)
+                    if lvl == 2:
+                        parent.append(len(levels[1][0]) - 1)
+            offset += len(pts)
+
+        def members_table(groups: list[np.ndarray]) -> torch.Tensor:
+            table = torch.full((len(groups), max(len(g) for g in groups)), self.n_surface_points, dtype=torch.long)
+            for i, g in enumerate(groups):
+                table[i, : len(g)] = torch.from_numpy(np.sort(g))
+            return table.to(self.device)
+
+        def local_h(level) -> list[torch.Tensor]:
+            centres, links = np.array(level[0]), np.array(level[2])
+            return [torch.from_numpy(np.concatenate([centres[links == li], np.ones(((links == li).sum(), 1))], 1))
+                    .to(self.dtype).to(self.device) for li in range(len(self._links))]
+
+        one, two = levels[1], levels[2]
+        #: (C,) radius (metres) of each surface-point cluster's bounding sphere.
+        self.sphere_radius = torch.tensor(one[1], dtype=self.dtype, device=self.device)
+        #: (C, G) indices of each cluster's surface points, padded with N.
+        self.sphere_members = members_table(one[3])
+        #: (C,) number of surface points in each cluster.
+        self.sphere_counts = (self.sphere_members < self.n_surface_points).sum(1)
+        #: (N,) index of the cluster (sphere) that holds each surface point.
+        index = np.empty(self.n_surface_points, dtype=np.int64)
+        for i, g in enumerate(one[3]):
+            index[g] = i
+        self.surface_sphere_index = torch.from_numpy(index).to(self.device)
+        #: (C2,) radius of each sub-sphere; (C2, G2) its members, padded with N.
+        self.subsphere_radius = torch.tensor(two[1], dtype=self.dtype, device=self.device)
+        self.subsphere_members = members_table(two[3])
+        #: (C, S) the sub-spheres of each sphere, padded with C2.
+        parent_t = torch.tensor(parent)
+        width = int(torch.bincount(parent_t).max())
+        children = torch.full((len(one[1]), width), len(two[1]), dtype=torch.long)
+        for c in range(len(one[1])):
+            kids = torch.nonzero(parent_t == c).flatten()
+            children[c, : len(kids)] = kids
+        self.sphere_children = children.to(self.device)
+        # Homogeneous local centres per link (spheres are link-sorted, so the posed rows
+        # come out in sphere order).
+        self._sphere_local_h = local_h(one)
+        self._subsphere_local_h = local_h(two)
 
     def _build_keypoints(self) -> None:
         specs = [k for k in self.description.keypoints if k.link in self._frame_index]
@@ -187,10 +288,12 @@ class HandModel:
         self.chain = self.chain.to(device=self.device)
         for name in ("joint_limits", "_chain_perm", "_link_frames", "surface_link_index", "_kp_frames",
                      "_kp_local", "keypoint_link_index", "keypoint_pair_mask", "_palm_frame", "_palm_local",
-                     "lower", "upper"):
+                     "lower", "upper", "sphere_radius", "surface_sphere_index", "sphere_counts", "sphere_members",
+                     "subsphere_radius", "subsphere_members", "sphere_children"):
             setattr(self, name, getattr(self, name).to(self.device))
-        self._surface_local_t = [p.to(self.device) for p in self._surface_local_t]
-        self._normal_local_t = [n.to(self.device) for n in self._normal_local_t]
+        for name in ("_surface_local_t", "_normal_local_t", "_surface_local_h", "_normal_local_h",
+                     "_sphere_local_h", "_subsphere_local_h"):
+            setattr(self, name, [p.to(self.device) for p in getattr(self, name)])
         return self
 
     # ------------------------------------------------------------------ normalisation
@@ -317,29 +420,46 @@ class HandModel:
             return_normals: also return the outward normals at those points.
 
         Returns:
-            (..., N, 3) points, and (..., N, 3) unit normals when asked.
+            (..., N, 3) points, and (..., N, 3) unit normals when asked. For a batch the
+            points may be a transposed view of a point-major (N, batch, 3) buffer;
+            `.contiguous()` where a layout matters.
         """
         flat, lead = self._flat(h)
         r_w, t_w = self._world_rigid(flat, self._link_frames)
-        points = self._pose_link_points(r_w, t_w, self._surface_local_t).reshape(*lead, self.n_surface_points, 3)
+        points = self._pose_link_points(r_w, t_w, self._surface_local_h).reshape(*lead, self.n_surface_points, 3)
         if not return_normals:
             return points
-        nrm = self._pose_link_points(r_w, None, self._normal_local_t)
+        nrm = self._pose_link_points(r_w, None, self._normal_local_h)
         return points, nrm.reshape(*lead, self.n_surface_points, 3)
 
     def _pose_link_points(self, r_w: torch.Tensor, t_w: torch.Tensor | None,
-                          local_t: list[torch.Tensor]) -> torch.Tensor:
-        """Per-link local points (3, n_link) -> (N, sum n_link, 3) under rotations r_w (L, N, 3, 3)
-        and translations t_w (L, N, 3) (None: rotate only, for normals)."""
-        n = r_w.shape[1]
-        # One GEMM per link, (N*3, 3) @ (3, n_link), with the base pose folded into the
-        # link transform: a per-point gather of 4x4 transforms measured ~8x slower, and
-        # batched (N, n_link, 3) @ (N, 3, 3) matmuls ~15x slower on the CPU.
-        parts = []
-        for i in range(len(self._links)):
-            posed = (r_w[i].reshape(n * 3, 3) @ local_t[i]).reshape(n, 3, -1)
-            parts.append(posed if t_w is None else posed + t_w[i].unsqueeze(-1))
-        return torch.cat(parts, dim=2).transpose(1, 2)
+                          local_h: list[torch.Tensor]) -> torch.Tensor:
+        """Per-link homogeneous local points (n_link, 4) -> (B, sum n_link, 3) under rotations
+        r_w (L, B, 3, 3) and translations t_w (L, B, 3) (None: rotate only, for normals).
+
+        One GEMM per link, (n_link, 4) @ (4, B*3), whose right factor stacks every state's
+        [R^T; t]: the translation rides in the GEMM, and each product is a contiguous
+        row block of one point-major (N, B, 3) buffer, written in place when no graph is
+        needed (autograd: one cat of the blocks). The result is the (B, N, 3) transposed
+        view of that buffer. Measured on the 2-core CPU, 1024 states x 2048 points: the
+        former (B*3, 3) @ (3, n_link) GEMMs, bias add, cat along points and the copy the
+        SDF query made of their transposed result cost ~2.5x this.
+        """
+        n_links, b = r_w.shape[0], r_w.shape[1]
+        # (L, 4, B*3): rows k = 0..2 hold R[:, :, i, k] at column b*3 + i, row 3 the translation.
+        rows = r_w.permute(0, 3, 1, 2).reshape(n_links, 3, b * 3)
+        last = t_w.reshape(n_links, 1, b * 3) if t_w is not None else rows.new_zeros(n_links, 1, b * 3)
+        right = torch.cat([rows, last], dim=1)
+        if torch.is_grad_enabled() and right.requires_grad:
+            out = torch.cat([local_h[i] @ right[i] for i in range(n_links)], dim=0)
+        else:
+            out = right.new_empty(sum(int(p.shape[0]) for p in local_h), b * 3)
+            start = 0
+            for i in range(n_links):
+                stop = start + int(local_h[i].shape[0])
+                torch.mm(local_h[i], right[i], out=out[start:stop])
+                start = stop
+        return out.view(-1, b, 3).transpose(0, 1)
 
     def keypoints(self, h: torch.Tensor) -> torch.Tensor:
         """Keypoints (a centre per phalanx plus fingertips) in the object frame.
@@ -355,7 +475,7 @@ class HandModel:
         kp = torch.einsum("mnij,mj->mni", r_w, self._kp_local) + t_w  # (M, N, 3)
         return kp.transpose(0, 1).reshape(*lead, self.n_keypoints, 3)
 
-    def point_sets(self, h: torch.Tensor) -> "HandPoints":
+    def point_sets(self, h: torch.Tensor, spheres: bool = False) -> "HandPoints":
         """Surface points, keypoints and palm centre from one forward-kinematics pass.
 
         The energies need all three for every proposal of every guidance step; one FK
@@ -363,22 +483,34 @@ class HandModel:
 
         Args:
             h: (..., D) states.
+            spheres: also pose the centres of the culling spheres and sub-spheres
+                (`sphere_radius`, `subsphere_radius`).
 
         Returns:
-            HandPoints with surface (..., N, 3), keypoints (..., M, 3), palm (..., 3).
+            HandPoints with surface (..., N, 3) (see `surface_points` on its layout),
+            keypoints (..., M, 3), palm (..., 3) and, when asked, spheres (..., C, 3) and
+            subspheres (..., C2, 3).
         """
         flat, lead = self._flat(h)
         rot, t, frames = self._frames(flat)
         frames_r = torch.einsum("nij,fnjk->fnik", rot, frames[..., :3, :3])
         frames_t = torch.einsum("nij,fnj->fni", rot, frames[..., :3, 3]) + t.unsqueeze(0)
         r_s, t_s = frames_r[self._link_frames], frames_t[self._link_frames]
-        surface = self._pose_link_points(r_s, t_s, self._surface_local_t)
+        surface = self._pose_link_points(r_s, t_s, self._surface_local_h)
         kp = torch.einsum("mnij,mj->mni", frames_r[self._kp_frames], self._kp_local) + frames_t[self._kp_frames]
         palm = torch.einsum("nij,j->ni", frames_r[self._palm_frame[0]], self._palm_local) + frames_t[self._palm_frame[0]]
+        centres = sub = None
+        if spheres:
+            centres = self._pose_link_points(r_s, t_s, self._sphere_local_h)
+            centres = centres.reshape(*lead, centres.shape[-2], 3)
+            sub = self._pose_link_points(r_s, t_s, self._subsphere_local_h)
+            sub = sub.reshape(*lead, sub.shape[-2], 3)
         return HandPoints(
             surface=surface.reshape(*lead, self.n_surface_points, 3),
             keypoints=kp.transpose(0, 1).reshape(*lead, self.n_keypoints, 3),
             palm=palm.reshape(*lead, 3),
+            spheres=centres,
+            subspheres=sub,
         )
 
     def mesh(self, h: torch.Tensor) -> trimesh.Trimesh:
