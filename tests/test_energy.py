@@ -148,3 +148,129 @@ def test_object_rotation_mode_states_map_back_to_canonical() -> None:
     assert torch.allclose(rot6d_to_matrix(canon[:, 0, 3:9]), rot, atol=1e-5)
     assert torch.allclose(canon[:, 0, 3:9], matrix_to_rot6d(rot), atol=1e-5)
     assert torch.equal(canon[..., 9:], x[..., 3:])
+
+
+# ---------------------------------------------------------------- issue 12: culling
+# The culled energies against the implementation they replaced (tests/energy_reference.py),
+# on the states guidance evaluates: grasps touching the object, proposals around them
+# (the guidance's sigma_local = 0.05 in normalised space) and hands far away.
+
+
+@pytest.fixture(scope="module")
+def hand2048() -> ShadowHand:
+    return ShadowHand(n_surface_points=2048)
+
+
+@pytest.fixture(scope="module")
+def mug() -> ObjectModel:
+    from effgrasp.objects.shapes import make_object
+
+    return make_object("mug", seed=0)
+
+
+def _realistic_states(hand: ShadowHand, obj: ObjectModel, n_grasps: int = 24, n_proposals: int = 16,
+                      n_far: int = 32, seed: int = 0) -> torch.Tensor:
+    """(n_grasps * (1 + n_proposals) + n_far, D) states: palms put on the object's surface
+    (between 1 cm inside and 3 cm outside along the normal), proposals around them, far hands."""
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = hand.joint_limits[:, 0], hand.joint_limits[:, 1]
+    q = lo + (hi - lo) * (0.2 + 0.6 * torch.rand(n_grasps, hand.n_joints, generator=g))
+    rot = random_rotation_matrix(n_grasps, generator=g)
+    h = hand.make_state(torch.zeros(n_grasps, 3), rot, q)
+    palm = hand.point_sets(h).palm
+    pick = torch.randint(0, obj.points.shape[0], (n_grasps,), generator=g)
+    offset = -0.01 + 0.04 * torch.rand(n_grasps, 1, generator=g)
+    h[:, :3] = obj.points[pick] + offset * obj.normals[pick] - palm
+    x = hand.normalize(h)
+    proposals = x.unsqueeze(1) + 0.05 * torch.randn(n_grasps, n_proposals, hand.dim, generator=g)
+    near = torch.cat([h, hand.denormalize(proposals.reshape(-1, hand.dim))])
+    far = _random_grasps(hand, (n_far,), seed=seed + 1)
+    far[:, :3] += torch.tensor([0.45, -0.2, 0.3])
+    return torch.cat([near, far])
+
+
+@pytest.mark.parametrize("variant", ["eff", "original"])
+def test_energies_equal_the_previous_implementation(hand2048: ShadowHand, mug: ObjectModel, variant: str) -> None:
+    from energy_reference import reference_energy
+
+    h = torch.cat([_realistic_states(hand2048, mug), _random_grasps(hand2048, (64,), seed=7)])
+    energy = PhysicsEnergy(variant=variant)
+    with torch.no_grad():
+        new, old = energy(hand2048, mug, h), reference_energy(energy, hand2048, mug, h)
+    assert (old.erf > 0).float().mean() > 0.2, "the states should include penetrating grasps"
+    for name in ("erf", "spf", "srf", "total"):
+        diff = float((getattr(new, name) - getattr(old, name)).abs().max())
+        assert diff <= 1e-4, f"{variant} {name}: {diff * 1e3:.4f} mm from the previous implementation"
+    # The culled lookups are the same grid interpolations at the same coordinates.
+    assert torch.equal(new.erf, old.erf) and torch.equal(new.spf, old.spf)
+
+
+def test_culling_switches_and_the_erf_only_ablation_match(hand2048: ShadowHand, mug: ObjectModel) -> None:
+    from energy_reference import reference_energy
+
+    h = _realistic_states(hand2048, mug, n_grasps=8, n_proposals=8, n_far=8, seed=3)
+    for kwargs in ({"use_spf": False}, {"use_erf": False}, {"use_erf": False, "use_spf": False}, {"top_k": 1},
+                   {"top_k": 5000}):
+        energy = PhysicsEnergy(**kwargs)
+        with torch.no_grad():
+            new, old = energy(hand2048, mug, h), reference_energy(energy, hand2048, mug, h)
+        for name in ("erf", "spf", "total"):
+            assert torch.allclose(getattr(new, name), getattr(old, name), atol=1e-6, rtol=0), (kwargs, name)
+
+
+def test_original_reach_keeps_the_spf_and_only_drops_far_sign_artefacts(hand2048: ShadowHand, mug: ObjectModel) -> None:
+    h = torch.cat([_realistic_states(hand2048, mug, seed=5), _random_grasps(hand2048, (64,), seed=8)])
+    with torch.no_grad():
+        exact = PhysicsEnergy(variant="original")(hand2048, mug, h)
+        culled = PhysicsEnergy(variant="original", original_reach=0.02)(hand2048, mug, h)
+        assert torch.allclose(culled.spf, exact.spf, atol=1e-6, rtol=0)
+        assert torch.equal(culled.srf, exact.srf)
+        # A max over a subset of the points: never more, and equal unless a point 2 cm
+        # or more outside the object "penetrates" through its nearest cloud point's plane.
+        assert (culled.erf <= exact.erf + 1e-7).all()
+        grid = mug.sdf_grid
+        pts = hand2048.surface_points(h)
+        _, idx = mug.nearest_surface_distance(pts, return_index=True)
+        depth = torch.relu(-((pts - mug.points[idx]) * mug.normals[idx]).sum(-1))
+        far_artefact = (depth * (mug.sdf(pts) >= 0.02 + 0.5 * float((grid.spacing ** 2).sum() ** 0.5))).amax(-1)
+        same = far_artefact < exact.erf - 1e-7  # the deepest point is a near one
+        assert torch.allclose(culled.erf[same], exact.erf[same], atol=1e-7, rtol=0)
+
+
+def test_culled_energy_gradients_equal_the_previous_ones(hand2048: ShadowHand, mug: ObjectModel) -> None:
+    """GradientGuidance differentiates the energy w.r.t. the states: same gradient as before."""
+    from energy_reference import reference_energy
+
+    h0 = _realistic_states(hand2048, mug, n_grasps=6, n_proposals=3, n_far=4, seed=11)
+    grads = []
+    for fn in (lambda h: PhysicsEnergy()(hand2048, mug, h), lambda h: reference_energy(PhysicsEnergy(), hand2048, mug, h)):
+        h = h0.clone().requires_grad_(True)
+        fn(h).total.sum().backward()
+        grads.append(h.grad)
+    assert torch.isfinite(grads[0]).all() and grads[0].abs().sum() > 0
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-5, rtol=1e-4)
+
+
+def test_gradient_guidance_runs_on_the_physics_energy(hand2048: ShadowHand, mug: ObjectModel) -> None:
+    from effgrasp.energy import SamplerSpaceEnergy
+    from effgrasp.flow.gradient import GradientGuidance
+
+    fn = SamplerSpaceEnergy(hand2048, mug, PhysicsEnergy(), hand2048.lower, hand2048.upper)
+    guide = GradientGuidance(fn, scale=1.0, through_model=False)
+    x = hand2048.normalize(_realistic_states(hand2048, mug, n_grasps=4, n_proposals=1, n_far=2, seed=2))
+    out = guide(x, torch.zeros_like(x), torch.full((x.shape[0],), 0.5))
+    assert torch.isfinite(out.g).all() and (out.g.norm(dim=-1) > 0).all()
+
+
+def test_every_surface_point_lies_in_its_spheres(hand2048: ShadowHand) -> None:
+    h = _random_grasps(hand2048, (16,), seed=9)
+    ps = hand2048.point_sets(h, spheres=True)
+    n = hand2048.n_surface_points
+    for centres, members, radius in ((ps.spheres, hand2048.sphere_members, hand2048.sphere_radius),
+                                     (ps.subspheres, hand2048.subsphere_members, hand2048.subsphere_radius)):
+        ok = members < n
+        pts = ps.surface[:, members.clamp_max(n - 1)]  # (B, C, G, 3)
+        d = (pts - centres.unsqueeze(2)).norm(dim=-1) - radius[:, None]
+        assert float(d[:, ok].max()) < 1e-6
+        assert torch.equal(torch.sort(members[ok]).values, torch.arange(n)), "each point in exactly one sphere"
+    assert torch.equal(hand2048.surface_sphere_index[hand2048.sphere_members[0, :3]], torch.zeros(3, dtype=torch.long))

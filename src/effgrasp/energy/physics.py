@@ -10,10 +10,12 @@ import torch
 
 from ..errors import ConfigError
 from . import terms
+from .cull import SLACK, culled_surface_sdf, grid_error, points_below
 
 __all__ = ["EnergyTerms", "PhysicsEnergy", "VARIANTS"]
 
 VARIANTS = ("eff", "original")
+
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,11 @@ def _is_number(value: object, ok) -> bool:
     return bool(ok(float(value)))
 
 
+def _can_cull(hand, obj) -> bool:
+    """The hand has culling spheres and the object a grid with a Lipschitz bound."""
+    return hasattr(hand, "subsphere_radius") and getattr(getattr(obj, "sdf_grid", None), "lipschitz", None) is not None
+
+
 class PhysicsEnergy:
     """The physics energy of grasps on an object, paper Sec. 2.2.
 
@@ -66,6 +73,15 @@ class PhysicsEnergy:
         tau_self: SRF safety distance, metres (DGA: 0.02).
         top_k: K of the SPF's Top-K contact refinement.
         spf_threshold: distance under which the original SPF counts a point, metres.
+        original_reach: `original` variant only. None (default): every hand point gets
+            its nearest cloud point (one k-d tree search shared by the ERF and the SPF),
+            DGA's values exactly. A distance r >= 0 (metres): hand points whose grid SDF
+            is >= max(spf_threshold, r) + the grid's error are skipped (~5-20x fewer
+            searches). The SPF stays exact (those points are farther than
+            spf_threshold from every cloud point); the ERF loses DGA's sign artefacts
+            at those points: a point that far outside "penetrates" only when its nearest
+            cloud point's normal misdescribes the surface there (measured on the mug,
+            r = 0.02: 11% of random states lose up to 4.3 mm).
 
     Raises:
         ConfigError: unknown variant, a negative or non-finite weight, non-positive
@@ -85,6 +101,7 @@ class PhysicsEnergy:
         tau_self: float = 0.02,
         top_k: int = 20,
         spf_threshold: float = 0.02,
+        original_reach: float | None = None,
     ) -> None:
         if variant not in VARIANTS:
             raise ConfigError(f"energy variant must be one of {VARIANTS}, got {variant!r}")
@@ -95,6 +112,8 @@ class PhysicsEnergy:
             raise ConfigError(f"tau_self must be finite and > 0 (metres, DGA: 0.02), got {tau_self!r}")
         if isinstance(top_k, bool) or not isinstance(top_k, numbers.Integral) or top_k < 1:
             raise ConfigError(f"top_k must be an integer >= 1 (default 20), got {top_k!r}")
+        if original_reach is not None and not _is_number(original_reach, lambda x: 0.0 <= x < math.inf):
+            raise ConfigError(f"original_reach must be None or finite and >= 0 (metres), got {original_reach!r}")
         if not _is_number(spf_threshold, lambda x: 0.0 <= x < math.inf):
             raise ConfigError(f"spf_threshold must be finite and >= 0 (metres, default 0.02), got {spf_threshold!r}")
         self.w_erf, self.w_spf, self.w_srf = float(w_erf), float(w_spf), float(w_srf)
@@ -103,6 +122,7 @@ class PhysicsEnergy:
         self.tau_self = float(tau_self)
         self.top_k = int(top_k)
         self.spf_threshold = float(spf_threshold)
+        self.original_reach = None if original_reach is None else float(original_reach)
 
     def __repr__(self) -> str:
         on = [n for n, u in (("erf", self.use_erf), ("spf", self.use_spf), ("srf", self.use_srf)) if u]
@@ -115,7 +135,49 @@ class PhysicsEnergy:
             "variant": self.variant, "w_erf": self.w_erf, "w_spf": self.w_spf, "w_srf": self.w_srf,
             "use_erf": self.use_erf, "use_spf": self.use_spf, "use_srf": self.use_srf,
             "tau_self": self.tau_self, "top_k": self.top_k, "spf_threshold": self.spf_threshold,
+            "original_reach": self.original_reach,
         }
+
+    def _original_reach(self, hand, obj) -> float | None:
+        """The SDF beyond which a hand point is skipped by the original forms, or None
+        (no culling: no spheres or grid, or a threshold the grid's margin cannot vouch for)."""
+        if self.original_reach is None or not _can_cull(hand, obj):
+            return None
+        grid = obj.sdf_grid
+        margin = float(min((obj.mesh.bounds[0] - grid.lower).min(), (grid.upper - obj.mesh.bounds[1]).min()))
+        if margin < self.spf_threshold:
+            return None
+        return max(self.spf_threshold, self.original_reach) + grid_error(obj) + SLACK
+
+    def _original_culled(self, hand, obj, pts, obj_points: torch.Tensor, zero: torch.Tensor):
+        """DGA's ERF and SPF from one nearest-point search over the hand points near the object.
+
+        A hand point whose grid SDF is >= reach = max(spf_threshold, original_reach) +
+        the grid's error is more than spf_threshold from the surface, so from every cloud
+        point (the cloud lies on that surface): it never counts in the SPF, exactly. It
+        is also >= original_reach outside the object, where DGA's sign (the nearest
+        cloud point's normal) is positive unless the cloud misplaces it; such a point is
+        taken as not penetrating.
+        """
+        reach = self._original_reach(hand, obj)
+        rows, idx = points_below(obj, hand, pts, reach)
+        surface = pts.surface.reshape(-1, pts.surface.shape[-2], 3)
+        erf = torch.zeros(surface.shape[0], dtype=zero.dtype, device=zero.device)
+        spf = erf
+        if rows.numel():
+            p = surface[rows, idx]
+            dist, near = terms.nearest_point_distance(p, obj_points)
+            if self.use_erf:
+                normals = obj.normals.to(p)
+                signed = ((p - obj_points[near]) * normals[near]).sum(-1)
+                erf = erf.scatter_reduce(0, rows, torch.relu(-signed), "amax", include_self=True)
+            if self.use_spf:
+                close = (dist < self.spf_threshold).to(dist.dtype)
+                total = erf.new_zeros(erf.shape).index_add(0, rows, dist * close)
+                count = erf.new_zeros(erf.shape).index_add(0, rows, close)
+                spf = total / (count + 1e-5)
+        shape = zero.shape
+        return (erf.reshape(shape) if self.use_erf else zero), (spf.reshape(shape) if self.use_spf else zero)
 
     def __call__(self, hand, obj, h: torch.Tensor) -> EnergyTerms:
         """Energies of states `h (..., D)` on object `obj`.
@@ -123,27 +185,42 @@ class PhysicsEnergy:
         Returns:
             EnergyTerms, each field shaped `h.shape[:-1]`.
         """
-        pts = hand.point_sets(h)
+        cull = (self.use_erf or self.use_spf) and _can_cull(hand, obj) and (
+            self.variant == "eff" or self.original_reach is not None)
+        pts = hand.point_sets(h, spheres=True) if cull else hand.point_sets(h)
         zero = torch.zeros(pts.palm.shape[:-1], dtype=pts.palm.dtype, device=pts.palm.device)
         obj_points = obj.points.to(pts.surface.device, pts.surface.dtype)
         erf = spf = srf = zero
         if self.variant == "eff":
-            need_sdf = self.use_erf or self.use_spf
-            hand_sdf = obj.sdf(pts.surface) if need_sdf else None
-            if self.use_erf:
-                erf = terms.erf_eff(hand_sdf)
+            tips = None
             if self.use_spf:
                 tips = pts.keypoints[..., [i for i, k in enumerate(hand.keypoint_specs) if k.kind == "tip"], :]
                 centre = torch.cat([tips, pts.palm.unsqueeze(-2)], dim=-2).mean(dim=-2)
-                spf = terms.spf_eff(pts.surface, hand_sdf, centre, obj_points, obj_points.mean(dim=0), self.top_k)
+            if cull:  # exact: only the points that can decide the ERF or the Top-K are looked up
+                cand = culled_surface_sdf(obj, hand, pts, self.top_k if self.use_spf else None, erf=self.use_erf)
+                if self.use_erf:
+                    erf = terms.erf_eff(cand.values)
+                if self.use_spf:
+                    spf = terms.spf_eff(pts.surface, cand.values, centre, obj_points, obj_points.mean(dim=0),
+                                        self.top_k, index=cand.index)
+            elif self.use_erf or self.use_spf:
+                hand_sdf = obj.sdf(pts.surface)
+                if self.use_erf:
+                    erf = terms.erf_eff(hand_sdf)
+                if self.use_spf:
+                    spf = terms.spf_eff(pts.surface, hand_sdf, centre, obj_points, obj_points.mean(dim=0), self.top_k)
             if self.use_srf:
                 srf = terms.srf_eff(pts.keypoints, hand.keypoint_pair_mask, self.tau_self)
         else:
-            if self.use_erf:
-                normals = obj.normals.to(pts.surface.device, pts.surface.dtype)
-                erf = terms.erf_original(pts.surface, obj_points, normals)
-            if self.use_spf:
-                spf = terms.spf_original(pts.surface, obj_points, self.spf_threshold)
+            if (self.use_erf or self.use_spf) and self._original_reach(hand, obj) is not None:
+                erf, spf = self._original_culled(hand, obj, pts, obj_points, zero)
+            elif self.use_erf or self.use_spf:  # one nearest-point search for both terms
+                dist, near = terms.nearest_point_distance(pts.surface, obj_points)
+                if self.use_erf:
+                    normals = obj.normals.to(pts.surface.device, pts.surface.dtype)
+                    erf = terms.erf_original(pts.surface, obj_points, normals, nearest=near)
+                if self.use_spf:
+                    spf = terms.spf_original(pts.surface, obj_points, self.spf_threshold, distance=dist)
             if self.use_srf:
                 srf = terms.srf_original(pts.keypoints, self.tau_self)
         total = self.w_erf * erf + self.w_spf * spf + self.w_srf * srf

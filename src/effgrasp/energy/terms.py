@@ -64,6 +64,7 @@ def spf_eff(
     object_points: torch.Tensor,
     object_centre: torch.Tensor,
     top_k: int,
+    index: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Surface pulling, paper Eq. 8: global centre attraction plus Top-K contact refinement.
 
@@ -79,12 +80,16 @@ def spf_eff(
         object_points: (P, 3) object point cloud.
         object_centre: (3,) c_obj.
         top_k: K.
+        index: (..., W) when `hand_sdf` holds W candidates (`effgrasp.energy.cull`) rather
+            than all N points: each column's index into the N hand points.
 
     Returns:
         (...) energy, metres.
     """
-    k = min(top_k, hand_points.shape[-2])
+    k = min(top_k, hand_points.shape[-2], hand_sdf.shape[-1])
     idx = hand_sdf.abs().topk(k, dim=-1, largest=False).indices  # (..., K)
+    if index is not None:
+        idx = torch.gather(index, -1, idx)
     chosen = torch.gather(hand_points, -2, idx.unsqueeze(-1).expand(*idx.shape, 3))
     nn_dist, _ = nearest_point_distance(chosen, object_points)
     return (hand_centre - object_centre).norm(dim=-1) + nn_dist.mean(dim=-1)
@@ -106,7 +111,8 @@ def srf_eff(keypoints: torch.Tensor, pair_mask: torch.Tensor, tau_self: float) -
 
 
 def erf_original(
-    hand_points: torch.Tensor, object_points: torch.Tensor, object_normals: torch.Tensor
+    hand_points: torch.Tensor, object_points: torch.Tensor, object_normals: torch.Tensor,
+    nearest: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """DGA's penetration: sign of each hand point from its nearest object point's normal.
 
@@ -114,29 +120,32 @@ def erf_original(
         hand_points: (..., N, 3).
         object_points: (P, 3).
         object_normals: (P, 3) outward unit normals.
+        nearest: (..., N) each hand point's nearest object point, when already searched.
 
     Returns:
         (...) max over hand points of the signed penetration, ReLU'd, metres (DGA then
         averages over the batch; we return the per-grasp value).
     """
-    _, idx = nearest_point_distance(hand_points, object_points)
+    idx = nearest if nearest is not None else nearest_point_distance(hand_points, object_points)[1]
     nearest, normal = object_points[idx], object_normals[idx]
     signed = ((hand_points - nearest) * normal).sum(-1)  # negative: behind the surface
     return torch.relu(-signed).amax(dim=-1)
 
 
-def spf_original(hand_points: torch.Tensor, object_points: torch.Tensor, threshold: float = 0.02) -> torch.Tensor:
+def spf_original(hand_points: torch.Tensor, object_points: torch.Tensor, threshold: float = 0.02,
+                 distance: torch.Tensor | None = None) -> torch.Tensor:
     """DGA's thresholded surface pulling: mean distance of the hand points within `threshold`.
 
     Args:
         hand_points: (..., N, 3).
         object_points: (P, 3).
         threshold: only distances under this count, metres (0.02 in DGA).
+        distance: (..., N) nearest-point distances, when already searched.
 
     Returns:
         (...) sum of the counted distances / (count + 1e-5), metres.
     """
-    dist, _ = nearest_point_distance(hand_points, object_points)
+    dist = distance if distance is not None else nearest_point_distance(hand_points, object_points)[0]
     close = (dist < threshold).to(dist.dtype)
     return (dist * close).sum(-1) / (close.sum(-1) + 1e-5)
 
