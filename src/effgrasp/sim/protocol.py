@@ -43,9 +43,9 @@ DIRECTIONS: tuple[tuple[str, tuple[float, float, float]], ...] = (
 #: gets J1's limit. As a check against the hand's size (Shadow's technical
 #: specification: finger length from the tip to the middle of the knuckle 100 mm), 0.9 N m
 #: at the knuckle is ~9 N at the tip of a straight finger and 0.7245 N m at the middle
-#: joint ~13 N at the tip (55 mm lever): the order of a human finger's and of the ~10 N
-#: commonly quoted for the Shadow hand, and ~70x the test's largest load (500 N/m^3 x
-#: volume: 0.125 N on a 5 x 5 x 10 cm box).
+#: joint ~13 N at the tip (55 mm lever), ~100x the test's load (500 N/m^3 x volume:
+#: 0.125 N on a 5 x 5 x 10 cm box). (Shadow's specification pages read for this gave
+#: dimensions, not joint torques or a fingertip force; the MJCF is the source.)
 SHADOWHAND_JOINT_TORQUES: tuple[float, ...] = (
     4.785, 2.175,  # WRJ1, WRJ0
     0.9, 0.9, 0.7245, 0.7245,  # FFJ3, FFJ2, FFJ1, FFJ0
@@ -100,25 +100,29 @@ class SimProtocol:
         joint_position_gain, joint_velocity_gain: pybullet position drives holding the
             joints at their targets (DGA: stiffness 400, damping 400). Bullet's drive is
             a velocity constraint, not a spring: each step it asks for the joint speed
-            that removes `joint_position_gain` of the position error, with whatever
-            torque that takes up to the joint's limit. A joint short of its target and
-            blocked by the object therefore presses with its full torque limit, however
-            small the remaining error; one that has reached its target presses with
-            nothing. (A second engine with spring drives reproduces this with a
-            stiffness high enough to saturate at the limit over `grip_angle`.)
-            Gain 0.05 (0.3 before the bounded grip): a gripping finger closes at
-            0.05 x grip_angle / dt = 0.6 rad/s at most; with 0.3 (3.6 rad/s) the
-            fingers hit the object hard enough to fling some out (wrap probes 88 %
-            instead of 100 %, docs/sim_validation.md). velocity gain 1.0.
+            that removes `joint_position_gain` of the position error, up to the joint's
+            torque limit. Measured (docs/sim_validation.md, "The bounded grip"): a
+            finger blocked by the object short of its target does not reach its limit;
+            its torque settles at a few % of it (0.01-0.04 N m with the defaults),
+            growing with the gain, the remaining error and the solver iterations (the
+            solver's sequential passes add a bounded impulse per iteration), so the
+            drive acts as a soft spring toward the target. Gain 0.05 (0.3 before the
+            bounded grip): a gripping finger closes at 0.05 x grip_angle / dt = 0.6
+            rad/s at most; with 0.3 (3.6 rad/s) some wraps were flung out (wrap probes
+            88 % instead of 100 %). Velocity gain 1.0.
         grip: how the fingers hold the object.
             "torque" (default, the bounded grip): every finger (FF, MF, RF, LF, TH) with
             a point within `squeeze_distance` of the object closes: its flexion joints
-            get targets `grip_angle` past the grasp's pose along `grip_closing`; every
-            joint is capped at its torque limit (`joint_torques` x `torque_scale`). A
-            finger blocked by the object keeps pressing with its limit torques (a real
-            hand's grip force); penetration adds no force, since neither the target
-            nor the cap depends on it. Fingers farther away, and the placing joints,
-            hold their pose (up to the same limits).
+            get targets `grip_angle` past the grasp's pose along `grip_closing`, so a
+            touching finger keeps pressing for the whole test (2.8-5.1 N of normal
+            force in all on the 5 x 5 x 10 cm box wraps after settling, measured),
+            instead of reaching its target once the object yields. Every joint is
+            capped at its torque limit (`joint_torques` x `torque_scale`): an upper
+            bound that the grip does not reach in this test (verdicts identical for
+            torque_scale 0.25-2), which bounds what a jammed, penetrating finger can
+            push with. Penetration adds no grip: neither the targets nor the caps
+            depend on it. Fingers farther away, and the placing joints, hold their
+            pose (up to the same limits).
             "depth" (the protocol before issue 11, `LEGACY_GRIP`): the near points are
             pushed `squeeze_depth` (1 mm) inward by one damped-least-squares step in
             the finger joints, and one cap `joint_max_force` (10 N m) holds every
@@ -127,9 +131,9 @@ class SimProtocol:
             grasp, measured), so touching grasps failed unless they penetrated
             (docs/sim_validation.md).
         grip_angle: "torque" grip: how far past the grasp's pose the gripping joints'
-            targets lie, rad. It has to exceed how far a finger closes while the
-            object settles against the other side (a few mm, ~0.05 rad); past that the
-            force is the torque limit whatever the angle.
+            targets lie, rad (0.2: wrap and power probes hold for 0.2 and 0.4, fewer
+            for 0.05 and 0.1; 0.4 lets the lone index finger of the one_finger probe
+            hook 2 of 8 objects).
         grip_closing: "torque" grip: closing direction of each joint (+1, -1, 0), hand
             state order (default `CLOSING_DIRECTIONS`: the flexion joints).
         joint_torques: torque limit of each joint, N m, hand state order (default

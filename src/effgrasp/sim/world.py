@@ -10,10 +10,10 @@ shape per object. A grasp test:
    previous grasp: results do not depend on which grasps a worker ran before);
 3. grips (default "torque" grip): every finger with a point within `squeeze_distance`
    of the object gets flexion targets `grip_angle` past its pose, and every joint is
-   capped at its torque limit, so a touching finger keeps pressing with its limit
-   torques (the "depth" grip of old: the near points pushed `squeeze_depth` inward by
-   a damped-least-squares step in the finger joints, one 10 N m cap); then
-   `settle_steps` steps;
+   capped at its torque limit, so a touching finger keeps pressing, with a bounded
+   torque, for the whole test (the "depth" grip of old: the near points pushed
+   `squeeze_depth` inward by a damped-least-squares step in the finger joints, one
+   10 N m cap); then `settle_steps` steps;
 4. applies the force along each direction in turn and measures the displacement of the
    object's centre of mass during each.
 
@@ -415,8 +415,9 @@ class SimWorld:
     def _grip_targets(self, q: np.ndarray) -> np.ndarray:
         """The bounded grip's joint targets: every finger with a point within
         `squeeze_distance` of the object closes by `grip_angle` along `grip_closing`;
-        the other joints hold q. With the torque limits of `_drive`, a finger that is
-        blocked by the object presses with its limit torques."""
+        the other joints hold q. A finger blocked by the object short of its target
+        keeps pressing for the whole test (Bullet's velocity drive acts as a soft
+        spring there, well under the torque limits of `_drive`)."""
         pr, c = self.protocol, self.client
         points = c.getClosestPoints(self.hand, self._object, distance=pr.squeeze_distance)
         fingers = {self._finger_of_link.get(int(pt[3])) for pt in points} - {None}
