@@ -1,39 +1,109 @@
-"""Physics-energy throughput at the guidance's shape: (grasps, proposals) per call."""
+"""Physics-energy time over the kinematics time, on the same states in the same run.
+
+Two state sets on a mug, each (n_grasps, n_proposals) as the guidance calls the energy:
+
+- `random`: hands around the object (t ~ N(0, 8 cm), random rotations and joints), the
+  states this benchmark always used;
+- `near`: palms put on the object's surface (1 cm inside to 3 cm outside), and
+  proposals around them with the guidance's sigma_local = 0.05: what late guidance
+  steps evaluate.
+
+For each set, the kinematics (`hand.point_sets`: forward kinematics, surface points,
+keypoints) and both energy variants are timed interleaved, `repeats` rounds, medians;
+`*_over_kinematics` is the energy call's median over the kinematics' median.
+"""
 
 from __future__ import annotations
+
+import statistics
+import time
 
 import torch
 
 from ..energy import PhysicsEnergy
 from ..hand import ShadowHand, random_rotation_matrix
 from ..objects.shapes import make_object
-from .timing import median_seconds
 
-__all__ = ["run"]
+__all__ = ["near_states", "random_states", "run"]
 
 
-def run(n_grasps: int = 32, n_proposals: int = 100, n_surface_points: int = 2048, device: str = "cpu",
+def random_states(hand, n: int, seed: int = 0) -> torch.Tensor:
+    """(n, D) hands around the origin: t ~ N(0, 0.08 m), random rotations, joints in their limits."""
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = hand.joint_limits[:, 0].cpu(), hand.joint_limits[:, 1].cpu()
+    q = lo + (hi - lo) * torch.rand(n, hand.n_joints, generator=g)
+    return hand.make_state(0.08 * torch.randn(n, 3, generator=g), random_rotation_matrix(n, generator=g), q)
+
+
+def near_states(hand, obj, n_grasps: int, n_proposals: int, sigma: float = 0.05, seed: int = 0) -> torch.Tensor:
+    """(n_grasps, n_proposals, D): grasps with the palm centre on the object's surface
+    (-1..+3 cm along the normal), and Gaussian proposals around each in normalised space."""
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = hand.joint_limits[:, 0].cpu(), hand.joint_limits[:, 1].cpu()
+    q = lo + (hi - lo) * (0.2 + 0.6 * torch.rand(n_grasps, hand.n_joints, generator=g))
+    h = hand.make_state(torch.zeros(n_grasps, 3), random_rotation_matrix(n_grasps, generator=g), q)
+    palm = hand.point_sets(h).palm.cpu()
+    pts, nrm = obj.points.cpu(), obj.normals.cpu()
+    pick = torch.randint(0, pts.shape[0], (n_grasps,), generator=g)
+    h[:, :3] = pts[pick] + (-0.01 + 0.04 * torch.rand(n_grasps, 1, generator=g)) * nrm[pick] - palm
+    x = hand.normalize(h).cpu()
+    noise = sigma * torch.randn(n_grasps, n_proposals, hand.dim, generator=g)
+    noise[:, 0] = 0.0  # the grasp itself is one of them
+    return hand.denormalize(x.unsqueeze(1) + noise).cpu()
+
+
+def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048, device: str = "cpu",
         repeats: int = 5) -> dict:
-    """Time one `PhysicsEnergy` call on (n_grasps, n_proposals) states of a mug.
+    """Time the kinematics and one `PhysicsEnergy` call per variant on (n_grasps, n_proposals) states.
 
     Returns:
-        JSON-serialisable dict with the call time and states per second, per variant.
+        JSON-serialisable dict: per state set (`random`, `near`) the medians
+        `kinematics_ms`, `{eff,original}_call_ms`, `{eff,original}_over_kinematics`,
+        `original_over_eff`, and `{eff,original}_states_per_s`.
     """
     hand = ShadowHand(device=device, n_surface_points=n_surface_points)
     obj = make_object("mug", seed=0).to(device)
     n = n_grasps * n_proposals
-    g = torch.Generator().manual_seed(0)
-    lo, hi = hand.joint_limits[:, 0].cpu(), hand.joint_limits[:, 1].cpu()
-    q = lo + (hi - lo) * torch.rand(n, hand.n_joints, generator=g)
-    h = hand.make_state(0.08 * torch.randn(n, 3, generator=g), random_rotation_matrix(n, generator=g), q)
-    h = h.reshape(n_grasps, n_proposals, hand.dim).to(device)
-    obj.sdf(h[0, :1, :3])  # build the SDF grid outside the timing
+    sets = {"random": random_states(hand, n).reshape(n_grasps, n_proposals, hand.dim),
+            "near": near_states(hand, obj, n_grasps, n_proposals)}
+    obj.sdf(sets["random"][0, :1, :3].to(device))  # build the SDF grid outside the timing
     out = {"n_grasps": n_grasps, "n_proposals": n_proposals, "n_surface_points": hand.n_surface_points,
-           "n_object_points": int(obj.points.shape[0]), "device": device}
+           "n_object_points": int(obj.points.shape[0]), "device": device, "repeats": repeats,
+           "torch_threads": torch.get_num_threads()}
+    energies = {v: PhysicsEnergy(variant=v) for v in ("eff", "original")}
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     with torch.no_grad():
-        for variant in ("eff", "original"):
-            energy = PhysicsEnergy(variant=variant)
-            sec = median_seconds(lambda: energy(hand, obj, h), repeats, warmup=1)
-            out[f"{variant}_call_ms"] = 1e3 * sec
-            out[f"{variant}_states_per_s"] = n / sec
+        for name, h in sets.items():
+            h = h.to(device)
+            calls = {"kinematics": lambda h=h: hand.point_sets(h),
+                     **{v: (lambda h=h, e=e: e(hand, obj, h)) for v, e in energies.items()}}
+            times: dict[str, list[float]] = {k: [] for k in calls}
+            for fn in calls.values():  # warm-up
+                fn()
+            for _ in range(repeats):  # interleaved: machine load hits every part alike
+                for key, fn in calls.items():
+                    sync()
+                    start = time.perf_counter()
+                    fn()
+                    sync()
+                    times[key].append(time.perf_counter() - start)
+            med = {k: statistics.median(v) for k, v in times.items()}
+            row = {"kinematics_ms": 1e3 * med["kinematics"]}
+            for v in energies:
+                row[f"{v}_call_ms"] = 1e3 * med[v]
+                row[f"{v}_over_kinematics"] = med[v] / med["kinematics"]
+                row[f"{v}_states_per_s"] = n / med[v]
+            row["original_over_eff"] = med["original"] / med["eff"]
+            out[name] = row
+    # The keys of earlier versions of this benchmark (random states).
+    out["eff_call_ms"] = out["random"]["eff_call_ms"]
+    out["original_call_ms"] = out["random"]["original_call_ms"]
+    out["eff_states_per_s"] = out["random"]["eff_states_per_s"]
+    out["original_states_per_s"] = out["random"]["original_states_per_s"]
     return out
+
+
+if __name__ == "__main__":  # python -m effgrasp.benchmarks.energy
+    import json
+
+    print(json.dumps(run(), indent=2))

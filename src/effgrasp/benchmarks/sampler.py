@@ -1,74 +1,208 @@
-"""Sampler throughput: `sample_ode` with the `small` network, unguided and guided.
+"""Guided sampling as users run it: the shipped model, a mug, the physics energy.
 
-The guided runs use a cheap synthetic energy (a quadratic pull plus a hinge, evaluated on
-the (B, K, D) proposals in one call), so the figures measure the sampler and the network,
-not the physics energy (see the `energy` benchmark for that, at the same (B, K) shape).
+`GraspSampler.sample` on one object (pybullet_data's `objects/mug.obj` when pybullet_data
+is installed, else the procedural mug), the network fed the checkpoint's cloud size,
+unguided and with `EnergyFieldGuidance` (K = 64, sigma_local 0.05, tau 0.05, s = 30) on
+`PhysicsEnergy()` with 2048 hand points, for every (batch, NFE). The guided time is split
+by timers switched on around the parts (`PartTimers`):
+
+- network: every velocity evaluation (the U-Net forward; the encoder is timed apart);
+- kinematics: `hand.point_sets` (forward kinematics, surface points, keypoints, spheres);
+- sdf: every `obj.sdf` lookup (the culled grid queries);
+- rest: the call minus those (nearest-point search of the SPF's Top-K, culling
+  bookkeeping, SRF, proposals and weights).
+
+Without the shipped checkpoint (a source tree without `checkpoints/`) an untrained
+`small` network stands in; `model` in the output says which.
 """
 
 from __future__ import annotations
 
+import time
+from contextlib import contextmanager
+from functools import partial
+from pathlib import Path
+
 import torch
 
-from ..flow import EnergyFieldGuidance, sample_ode
-from ..nets import build_net
-from .timing import median_seconds
+from ..energy import PhysicsEnergy
+from ..flow import EnergyFieldGuidance
 
-__all__ = ["run", "synthetic_energy"]
-
-
-def synthetic_energy(x: torch.Tensor) -> torch.Tensor:
-    """Cheap stand-in for the physics energy: (B, K, D) -> (B, K)."""
-    return 0.5 * (x - 0.2).square().mean(-1) + torch.relu(x.abs() - 1.0).sum(-1)
+__all__ = ["PartTimers", "default_checkpoint", "run"]
 
 
-def run(device: str = "cpu", n_grasps: int = 32, d_x: int = 33, nfes: tuple[int, ...] = (10, 100),
-        num_proposals: int = 64, method: str = "euler", repeats: int = 3, seed: int = 0) -> dict:
-    """Time sampling of `n_grasps` states for one object.
+def default_checkpoint() -> Path | None:
+    """The shipped `checkpoints/synthetic_small.ckpt` of a source checkout, if present."""
+    path = Path(__file__).resolve().parents[3] / "checkpoints" / "synthetic_small.ckpt"
+    return path if path.is_file() else None
+
+
+class PartTimers:
+    """Wall-time accumulators around methods of given objects, switched on in a `with` block.
+
+    `timers.wrap("sdf", obj, "sdf")` makes `obj.sdf` (an instance attribute shadowing
+    the method) add its time to `timers.seconds["sdf"]` while the timers are on; nested
+    calls of the same part are counted once.
+    """
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self.on = False
+        self._depth: dict[str, int] = {}
+        self._wrapped: list[tuple[object, str]] = []
+
+    def wrap(self, part: str, owner: object, name: str) -> None:
+        inner = getattr(owner, name)
+        self.seconds.setdefault(part, 0.0)
+        self.calls.setdefault(part, 0)
+        self._depth.setdefault(part, 0)
+
+        def timed(*args, **kwargs):
+            if not self.on or self._depth[part]:
+                return inner(*args, **kwargs)
+            self._depth[part] += 1
+            start = time.perf_counter()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                self.seconds[part] += time.perf_counter() - start
+                self.calls[part] += 1
+                self._depth[part] -= 1
+
+        setattr(owner, name, timed)
+        self._wrapped.append((owner, name))
+
+    def reset(self) -> None:
+        for k in self.seconds:
+            self.seconds[k], self.calls[k] = 0.0, 0
+
+    @contextmanager
+    def active(self):
+        self.on = True
+        try:
+            yield self
+        finally:
+            self.on = False
+
+    def unwrap(self) -> None:
+        for owner, name in self._wrapped:
+            delattr(owner, name)
+        self._wrapped.clear()
+
+
+def _load_object(device: str):
+    from ..objects import ObjectModel
+    from ..objects.shapes import make_object
+
+    try:
+        import pybullet_data
+
+        path = Path(pybullet_data.getDataPath()) / "objects" / "mug.obj"
+        if path.is_file():
+            return ObjectModel.from_file(path, scale=1.0, n_points=10240).to(device), f"pybullet_data {path.name}"
+    except Exception:  # noqa: BLE001 - a missing or unreadable file: the procedural mug
+        pass
+    return make_object("mug", seed=0).to(device), "procedural mug"
+
+
+def run(device: str = "cpu", batches: tuple[int, ...] = (16, 64), nfes: tuple[int, ...] = (10, 20, 100),
+        num_proposals: int = 64, n_surface_points: int = 2048, repeats: int = 1, seed: int = 0,
+        ckpt_path: str | None = None, n_grasps: int | None = None) -> dict:
+    """Time unguided and physics-guided sampling of `batch` grasps at each NFE.
 
     Args:
         device: torch device.
-        n_grasps: samples per call (B).
-        d_x: state size D.
-        nfes: ODE step counts to time.
-        num_proposals: K of the guided runs.
-        method: "euler" or "heun".
-        repeats: timed calls per setting (median reported; 1 for NFE >= 100).
-        seed: seeds the network, the cloud and the noise.
+        batches: grasps per call (B).
+        nfes: Euler steps.
+        num_proposals: K of the guidance.
+        n_surface_points: hand points of the energy.
+        repeats: timed calls per setting (median; the first call of each setting warms up
+            only for the smallest NFE).
+        seed: noise and proposals.
+        ckpt_path: checkpoint; None: the shipped one, else an untrained `small` network.
+        n_grasps: one batch size instead of `batches` (the keys of earlier versions,
+            `{unguided,guided}_nfe{N}_ms_per_sample` and `..._nfe_evaluations`, are
+            written for the first batch).
 
     Returns:
-        JSON-serialisable dict: per setting `{unguided,guided}_nfe{N}_ms` (whole call),
-        `..._ms_per_sample`, `..._nfe_evaluations`, plus `encode_ms` (context, once per object).
+        JSON-serialisable dict: per setting `{unguided,guided}_b{B}_nfe{N}_ms` (whole
+        sample call, encoder included) and `..._ms_per_grasp`; for the guided ones
+        `..._network_ms`, `..._kinematics_ms`, `..._sdf_ms`, `..._rest_ms` and
+        `..._energy_calls`; plus `encode_ms`, `model` and `object`.
     """
-    torch.manual_seed(seed)
-    net = build_net("small", d_x=d_x).to(device).eval()
-    g = torch.Generator(device=device).manual_seed(seed)
-    n_points = net.config.encoder.n_points
-    pts = 0.05 * torch.randn(1, n_points, 3, generator=g, device=device)
-    nrm = torch.nn.functional.normalize(pts, dim=-1)
-    out: dict = {"device": device, "n_grasps": n_grasps, "d_x": d_x, "num_proposals": num_proposals,
-                 "method": method, "preset": "small",
-                 "n_parameters": sum(p.numel() for p in net.parameters())}
-    with torch.no_grad():
-        out["encode_ms"] = 1e3 * median_seconds(lambda: net.encode(pts, nrm), repeats, warmup=1)
-        ctx = net.encode(pts, nrm)
-    velocity = net.bind(ctx)
-    x0 = torch.randn(n_grasps, d_x, generator=g, device=device)
-    for nfe in nfes:
-        reps = 1 if nfe >= 100 else repeats
-        for name, guidance in (("unguided", None),
-                               ("guided", EnergyFieldGuidance(synthetic_energy, num_proposals=num_proposals))):
-            result: dict = {}
+    from ..hand import ShadowHand
 
-            def call(nfe: int = nfe, guidance: EnergyFieldGuidance | None = guidance, result: dict = result) -> None:
-                result["r"] = sample_ode(velocity, x0, nfe, method=method, guidance=guidance, generator=g)
+    if n_grasps is not None:
+        batches = (int(n_grasps),)
+    ckpt = Path(ckpt_path) if ckpt_path else default_checkpoint()
+    hand = ShadowHand(device=device, n_surface_points=n_surface_points)
+    obj, obj_name = _load_object(device)
+    if ckpt is not None:
+        from ..modules import load_module
 
-            sec = median_seconds(call, reps, warmup=1)
-            key = f"{name}_nfe{nfe}"
-            out[f"{key}_ms"] = 1e3 * sec
-            out[f"{key}_ms_per_sample"] = 1e3 * sec / n_grasps
-            out[f"{key}_nfe_evaluations"] = result["r"].nfe_evaluations
-            if guidance is not None:
-                out[f"{key}_final_mean_energy"] = result["r"].guidance_stats[-1]["energy_mean"]
+        module = load_module(ckpt, map_location=device).to(device)
+        sampler = module.sampler(nfe=nfes[0], method="euler")
+        net, n_points, model = sampler.net.eval(), int(module.data_info.get("num_points", 256)), str(ckpt.name)
+    else:
+        from ..nets import build_net
+        from ..sampling import GraspSampler
+
+        torch.manual_seed(seed)
+        net = build_net("small", d_x=hand.dim).to(device).eval()
+        n_points, model = int(net.config.encoder.n_points), "untrained small (no checkpoint)"
+        sampler = GraspSampler(net, hand.lower, hand.upper, "state", nfe=nfes[0], method="euler",
+                               joint_limits=hand.joint_limits)
+    pick = torch.randperm(obj.points.shape[0], generator=torch.Generator().manual_seed(seed))[:n_points]
+    points, normals = obj.points[pick], obj.normals[pick]
+    obj.sdf(points[:1])  # build the SDF grid outside the timing
+    energy = PhysicsEnergy()
+    guidance = partial(EnergyFieldGuidance, num_proposals=num_proposals, sigma_local=0.05, tau=0.05, scale=30.0)
+    timers = PartTimers()
+    timers.wrap("network", net.unet, "forward")
+    timers.wrap("encoder", net, "encode")
+    timers.wrap("kinematics", hand, "point_sets")
+    timers.wrap("sdf", obj, "sdf")
+    out: dict = {"device": device, "model": model, "object": obj_name, "object_points_net": n_points,
+                 "num_proposals": num_proposals, "n_surface_points": hand.n_surface_points, "method": "euler",
+                 "torch_threads": torch.get_num_threads(), "repeats": repeats}
+    try:
+        with torch.no_grad():
+            start = time.perf_counter()
+            net.encode(points.unsqueeze(0), normals.unsqueeze(0))
+            out["encode_ms"] = 1e3 * (time.perf_counter() - start)
+        for b in batches:
+            for nfe in nfes:
+                for name, guide in (("unguided", None), ("guided", guidance)):
+                    key = f"{name}_b{b}_nfe{nfe}"
+                    runs = []
+                    for r in range(repeats + (1 if nfe == min(nfes) else 0)):
+                        gen = torch.Generator(device=device).manual_seed(seed + r)
+                        timers.reset()
+                        with timers.active():
+                            start = time.perf_counter()
+                            res = sampler.sample(points, normals, b, guidance=guide, hand=hand, obj=obj,
+                                                 energy=energy, generator=gen, nfe=nfe)
+                            wall = time.perf_counter() - start
+                        runs.append((wall, dict(timers.seconds), len(res.guidance_stats)))
+                    if nfe == min(nfes):
+                        runs = runs[1:]
+                    wall, parts, n_guided = sorted(runs, key=lambda x: x[0])[len(runs) // 2]
+                    out[f"{key}_ms"] = 1e3 * wall
+                    out[f"{key}_ms_per_grasp"] = 1e3 * wall / b
+                    if b == batches[0]:
+                        out[f"{name}_nfe{nfe}_ms_per_sample"] = 1e3 * wall / b
+                        out[f"{name}_nfe{nfe}_nfe_evaluations"] = res.nfe_evaluations
+                    if guide is not None:
+                        for part in ("network", "kinematics", "sdf"):
+                            out[f"{key}_{part}_ms"] = 1e3 * parts[part]
+                        out[f"{key}_rest_ms"] = 1e3 * (wall - parts["network"] - parts["kinematics"] - parts["sdf"]
+                                                       - parts["encoder"])
+                        out[f"{key}_energy_calls"] = n_guided
+                        out[f"{key}_final_mean_energy"] = float(res.guidance_stats[-1]["energy_mean"]) \
+                            if res.guidance_stats else None
+    finally:
+        timers.unwrap()
     return out
 
 
