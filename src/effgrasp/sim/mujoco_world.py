@@ -9,10 +9,10 @@ Shared (the protocol, `SimProtocol`): gravity, dt, the settle and force step cou
 six directions one after another without reset (or with, `reset_between_directions`),
 the 2 cm threshold, friction 2.0, object density 1000 kg/m^3 with mass = density x mesh
 volume and the diagonal mesh inertia, the object's convex parts
-(`effgrasp.sim.decomposition.convex_parts`, the very OBJ pybullet loads), the squeeze
-(hand points within `squeeze_distance` pushed `squeeze_depth` along the inward normal by
-one damped-least-squares step in the finger joints, each offset capped at
-`squeeze_max_angle`), and the joint torque cap `joint_max_force`.
+(`effgrasp.sim.decomposition.convex_parts`, the very OBJ pybullet loads), and the grip
+(`SimProtocol.grip`: by default the bounded grip, every finger within `squeeze_distance`
+of the object closing `grip_angle` past its pose under the ShadowHand's joint torque
+limits; `grip="depth"`, the old millimetre squeeze with the one cap `joint_max_force`).
 
 Hand geometry: **the same convex hulls as pybullet** (the `{link}_hull.obj` files of
 `effgrasp.sim.urdf.hand_urdf("hulls")`: the convex hull of each link's visual meshes), not
