@@ -153,8 +153,8 @@ class SimWorld:
     FAR_MARGIN = 0.03
     #: Bound (m) on how far a hand link moves in one step: the drives move a joint by at
     #: most gain x its target offset per step, i.e. a fingertip by ~1.5 mm ("depth":
-    #: 0.05 rad x gain 0.3 x 10 cm lever) or ~6 mm ("torque", 0.2 rad); `_step_travel`
-    #: raises it for larger grip angles.
+    #: 0.05 rad x gain 0.3 x 10 cm lever) or ~1 mm ("torque": 0.2 rad x gain 0.05);
+    #: `_step_travel` raises it for larger angles or gains.
     HAND_STEP_TRAVEL = 0.01
     #: Longest lever (m) from a finger joint to a point of its finger (LFJ4 and THJ4 to
     #: the finger tips are ~13 cm).
