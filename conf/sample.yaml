@@ -30,6 +30,7 @@ n_surface_points: 2048   # hand points for the energies
 out: ${paths.output_dir}/grasps.pt
 evaluate: false          # also simulate the grasps (effgrasp.sim) and add Suc.6/Suc.1/Pen/Div
 eval_workers: null       # simulation processes (null: all cores)
+eval_engine: both        # pybullet | mujoco | both (both: Suc.6 of each engine and their agreement)
 rerun: null              # write the sampling trajectories of the first object here (.rrd)
 rerun_grasps: 4
 rerun_mode: points       # points | mesh

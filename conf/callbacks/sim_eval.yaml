@@ -3,5 +3,5 @@ sim_eval:
   workers: null          # all cores
   primary: guided
   protocol: {}           # overrides of effgrasp.sim.SimProtocol (DGA's constants by default)
-  engine: pybullet       # pybullet | mujoco | both (both: val/<variant>/suc6_mujoco and agreement too)
+  engine: both           # pybullet | mujoco | both (both: val/<variant>/suc6_mujoco and agreement too)
   engine_settings: {}    # overrides of effgrasp.sim.mujoco_world.MujocoSettings

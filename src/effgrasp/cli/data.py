@@ -173,15 +173,15 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "verify":
             from effgrasp.synth.reverify import apply_reverification, reverify
 
-            report = reverify(args.dir, engine=args.engine, workers=args.workers, chunk=args.chunk,
-                              work_dir=args.work_dir, progress=not args.no_progress)
+            verified = reverify(args.dir, engine=args.engine, workers=args.workers, chunk=args.chunk,
+                                work_dir=args.work_dir, progress=not args.no_progress)
             if args.apply:
-                report["manifest_reverified"] = apply_reverification(args.dir, report)["reverified"]
+                verified["manifest_reverified"] = apply_reverification(args.dir, verified)["reverified"]
             if args.json:
                 from effgrasp.sim import write_json
 
-                write_json(report, args.json)
-            print(json.dumps({k: v for k, v in report.items() if k != "protocol"}, indent=1))
+                write_json(verified, args.json)
+            print(json.dumps({k: v for k, v in verified.items() if k != "protocol"}, indent=1))
         elif args.command == "mesh":
             from effgrasp.objects.check import check_mesh, format_check
 

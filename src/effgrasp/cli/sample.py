@@ -161,9 +161,13 @@ def sample(cfg: DictConfig) -> dict:
     if cfg.get("evaluate", False):
         from effgrasp.sim import evaluate, write_json
 
-        metrics = evaluate(out, workers=cfg.get("eval_workers"), per_grasp=True, progress=True)
+        metrics = evaluate(out, workers=cfg.get("eval_workers"), per_grasp=True, progress=True,
+                           engine=str(cfg.get("eval_engine", "pybullet")))
         write_json(metrics, out.with_suffix(".metrics.json"))
-        summary["sim"] = {k: metrics.get(k) for k in ("suc6", "suc1", "pen_mm", "div", "n")}
+        summary["sim"] = {k: metrics[k] for k in metrics
+                          if k.split("_")[0] in ("suc6", "suc1", "valid", "div") or k in ("pen_mm", "n", "engine")}
+        if "agreement" in metrics:
+            summary["sim"]["agreement"] = metrics["agreement"]["agreement"]
         per_grasp = metrics.get("per_grasp")
     if first_traj is not None:
         from effgrasp.viz import write_trajectory_recording
@@ -193,6 +197,11 @@ def _print(summary: dict) -> None:
     if summary.get("sim"):
         sim = summary["sim"]
         print(f"  Suc.6 / Suc.1                {sim['suc6']:9.1f} / {sim['suc1']:.1f} %")
+        if "suc6_mujoco" in sim and "suc6_pybullet" in sim:
+            print(f"  Suc.6 pybullet / MuJoCo      {sim['suc6_pybullet']:9.1f} / {sim['suc6_mujoco']:.1f} %"
+                  f"   (agreement {sim.get('agreement', float('nan')):.1f} %)")
+        if sim.get("valid") is not None:
+            print(f"  valid (Suc.6, Pen < 5 mm)    {sim['valid']:9.1f} %")
         print(f"  Pen / Div                    {sim['pen_mm']:9.2f} mm / {sim['div'] or 0.0:.3f} rad")
     print(f"  grasps                       {summary['grasps']}")
     if summary.get("rerun"):
