@@ -21,15 +21,14 @@ rotated frame, so canonically `R = R_o^T`, `t = R_o^T qpos[:3]` (DGA's loader ig
 from __future__ import annotations
 
 import json
-import os
 import pickle
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from ..atomic import atomic_write_bytes
 from ..hand.rotation import matrix_to_rot6d, rot6d_to_matrix
 
 __all__ = [
@@ -66,26 +65,6 @@ class GraspRecords:
 
     def __len__(self) -> int:
         return int(self.states.shape[0])
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write `data` to `path` through a temp file in the same folder and a rename, so a
-    crash never leaves a half-written file where a reader expects a whole one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a dataset file should read like any other
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _torch_save_atomic(obj: object, path: Path) -> None:

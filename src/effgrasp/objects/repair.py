@@ -52,13 +52,13 @@ import io
 import json
 import logging
 import os
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from effgrasp.atomic import atomic_write_bytes
 from effgrasp.errors import MeshError
 
 __all__ = ["RepairSettings", "RepairResult", "clean_mesh", "repair_mesh", "surface_distances_mm"]
@@ -344,18 +344,10 @@ def _read_cached(path: Path) -> RepairResult | None:
 
 def _write_cached(path: Path, result: RepairResult) -> None:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()
         np.savez(buf, vertices=np.asarray(result.mesh.vertices), faces=np.asarray(result.mesh.faces),
                  report=json.dumps(result.report), format=_PROXY_FORMAT)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(buf.getvalue())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write_bytes(path, buf.getvalue())
     except OSError as exc:  # a read-only or full cache costs time, not correctness
         log.warning("could not cache the proxy mesh at %s: %s", path, exc)
 

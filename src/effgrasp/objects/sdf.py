@@ -47,7 +47,6 @@ from __future__ import annotations
 import hashlib
 import io
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Sequence
@@ -57,6 +56,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 import trimesh
+
+from effgrasp.atomic import atomic_write_bytes
 
 __all__ = ["SDFGrid", "check_points", "default_cache_dir", "exact_signed_distance", "mesh_hash"]
 
@@ -216,18 +217,9 @@ class SDFGrid:
         Readers never see a half-written file, even with several processes building
         the same grid at once.
         """
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()
         np.savez(buf, values=self.values.numpy(), lower=self.lower, upper=self.upper, format=_CACHE_FORMAT)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(buf.getvalue())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> SDFGrid:

@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..io.dga import atomic_write_bytes, write_dga_grasps, write_split_json
+from ..atomic import atomic_write_bytes
+from ..io.dga import write_dga_grasps, write_split_json
 
 __all__ = ["GRASP_FILE", "PRESETS", "BuildConfig", "assemble", "build_dataset", "build_object", "plan_objects", "target_grasps"]
 

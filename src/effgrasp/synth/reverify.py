@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -27,17 +25,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from effgrasp.atomic import atomic_write_json
+
 __all__ = ["apply_reverification", "reverify"]
 
 GRASP_FILE = "synthetic_shadowhand.pt"
-
-
-def _atomic_json(path: Path, obj: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=1, allow_nan=False)
-    os.replace(tmp, path)
 
 
 def _grasps(root: Path) -> tuple[torch.Tensor, list[str], list[dict], list[dict]]:
@@ -124,7 +116,7 @@ def reverify(root: str | Path, engine: str = "both", workers: int = 2, chunk: in
                 rows.append({"pen_mm": r["pen_mm"], **{
                     e: {"suc6": bool(v["suc6"]), "suc1": bool(v["suc1"]), "directions": v["directions"],
                         "error": v.get("error")} for e, v in per_engine.items()}})
-            _atomic_json(path, {"key": key, "indices": sel.tolist(), "rows": rows})
+            atomic_write_json(path, {"key": key, "indices": sel.tolist(), "rows": rows})
         for i, r in zip(sel.tolist(), rows):
             verdicts[i] = r
         bar.update(len(sel))
@@ -156,7 +148,7 @@ def reverify(root: str | Path, engine: str = "both", workers: int = 2, chunk: in
         report["agreement"] = compare([v[names[0]]["suc6"] for v in verdicts], [v[names[1]]["suc6"] for v in verdicts],
                                       names=tuple(names))
     merged = work / "verdicts.json"
-    _atomic_json(merged, {"key": key, "engines": list(names), "rows": verdicts})
+    atomic_write_json(merged, {"key": key, "engines": list(names), "rows": verdicts})
     report["per_grasp_file"] = str(merged)
     return report
 
@@ -168,7 +160,7 @@ def apply_reverification(root: str | Path, report: dict) -> dict:
         The new manifest (its ``reverified`` entry says what was kept and why).
     """
     from effgrasp.io.dga import read_dga_grasps, write_dga_grasps
-    from effgrasp.io.dga import atomic_write_bytes
+    from effgrasp.atomic import atomic_write_bytes
 
     root = Path(root)
     verdicts = json.loads(Path(report["per_grasp_file"]).read_text())["rows"]
