@@ -155,6 +155,11 @@ def _variant_table(metrics: dict) -> list[str]:
         return []
     cols = [("suc6", "Suc.6 %", "{:8.1f}"), ("suc1", "Suc.1 %", "{:8.1f}"), ("pen_mm", "Pen mm", "{:8.2f}"),
             ("div", "Div rad", "{:8.3f}"), ("ms_per_grasp", "ms/grasp", "{:9.1f}"), ("total", "energy", "{:8.3f}")]
+    # With engine=both: each engine's Suc.6 side by side (the unprefixed one is pybullet's),
+    # their agreement, and the strict valid rate (Suc.6 and Pen < 5 mm).
+    optional = [("suc6_mujoco", "MJ Suc.6", "{:8.1f}"), ("agreement", "agree %", "{:8.1f}"),
+                ("valid", "valid %", "{:8.1f}")]
+    cols += [c for c in optional if any(f"val/{v}/{c[0]}" in metrics for v in variants)]
     lines = ["  " + f"{'sampling':<10}" + "".join(f"{h:>9}" for _, h, _ in cols)]
     for v in variants:
         cells = []
