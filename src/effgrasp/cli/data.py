@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     verify.add_argument("--work-dir", default=None, help="chunk results (default logs/reverify/<dir name>)")
     verify.add_argument("--apply", action="store_true",
                         help="rewrite the grasp file and manifest, keeping the grasps valid in every engine")
+    verify.add_argument("--keep-engines", default=None,
+                        help="with --apply: comma-separated engines whose verdict decides (default: all run)")
     verify.add_argument("--json", default=None, help="also write the report here")
     verify.add_argument("--no-progress", action="store_true")
     mesh = sub.add_parser("mesh", help="check a mesh before use: extents, closed or not, the repair, volume, "
@@ -176,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
             verified = reverify(args.dir, engine=args.engine, workers=args.workers, chunk=args.chunk,
                                 work_dir=args.work_dir, progress=not args.no_progress)
             if args.apply:
-                verified["manifest_reverified"] = apply_reverification(args.dir, verified)["reverified"]
+                keep = args.keep_engines.split(",") if args.keep_engines else None
+                verified["manifest_reverified"] = apply_reverification(args.dir, verified, keep)["reverified"]
             if args.json:
                 from effgrasp.sim import write_json
 

@@ -153,8 +153,9 @@ def reverify(root: str | Path, engine: str = "both", workers: int = 2, chunk: in
     return report
 
 
-def apply_reverification(root: str | Path, report: dict) -> dict:
-    """Keep the grasps valid in every engine of ``report``; rewrite the grasp file and manifest.
+def apply_reverification(root: str | Path, report: dict, keep_engines: list[str] | None = None) -> dict:
+    """Keep the grasps valid in ``keep_engines`` (default: every engine of ``report``);
+    rewrite the grasp file and manifest. Every kept grasp records all engines' verdicts.
 
     Returns:
         The new manifest (its ``reverified`` entry says what was kept and why).
@@ -169,9 +170,13 @@ def apply_reverification(root: str | Path, report: dict) -> dict:
     if len(verdicts) != len(records):
         raise ValueError(f"{report['per_grasp_file']}: {len(verdicts)} verdicts for {len(records)} grasps; re-run verify")
     names = report["engines"]
+    rule_engines = list(keep_engines or names)
+    unknown = [e for e in rule_engines if e not in names]
+    if unknown:
+        raise ValueError(f"keep_engines {unknown} were not run; the report has {names}")
     max_pen = report["max_pen_mm"]
     keep = [i for i, v in enumerate(verdicts)
-            if v["pen_mm"] is not None and v["pen_mm"] < max_pen and all(v[e]["suc6"] for e in names)]
+            if v["pen_mm"] is not None and v["pen_mm"] < max_pen and all(v[e]["suc6"] for e in rule_engines)]
     extras = []
     for i in keep:
         entry = {k: v for k, v in data["metadata"][i].items()
@@ -193,7 +198,9 @@ def apply_reverification(root: str | Path, report: dict) -> dict:
     manifest["reverified"] = {
         "engines": names, "protocol": report["protocol"], "key": report["key"], "before": len(records),
         "kept": len(keep), "dropped": len(records) - len(keep),
-        "rule": f"Suc.6 in {' and '.join(names)} and Pen < {max_pen} mm",
+        "rule": f"Suc.6 in {' and '.join(rule_engines)} and Pen < {max_pen} mm",
+        "valid_in_every_engine": report.get("valid_in_every_engine"),
+        "agreement": report.get("agreement"),
         "changed": {e: {k: report[e][k] for k in ("changed", "changed_reasons", "changed_by_family")} for e in names},
         "objects_without_grasps": sorted(n for n in recipes if counts[n] == 0),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
