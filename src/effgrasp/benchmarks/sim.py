@@ -66,8 +66,6 @@ def probe_file(
     Returns:
         (path, kinds per grasp in file order).
     """
-    import torch
-
     from effgrasp.io import load_object, save_grasps
     from effgrasp.objects import default_cache_dir
     from effgrasp.sim.penetration import HandGeometry
@@ -85,14 +83,7 @@ def probe_file(
     for k, entry in enumerate(entries):
         obj = load_object(entry, cache_dir=default_cache_dir())
         points = obj.points.numpy().astype(np.float64)
-
-        def sdf(p, obj=obj):
-            with torch.no_grad():
-                return (
-                    obj.sdf(torch.as_tensor(p, dtype=torch.float32))
-                    .numpy()
-                    .astype(np.float64)
-                )
+        sdf = obj.sdf_numpy
 
         for kind in kinds:
             states.append(probe_grasp(kind, world, geom, points, sdf))
@@ -137,8 +128,6 @@ def power_file(
     Returns:
         (path, kind of each grasp in file order).
     """
-    import torch
-
     from effgrasp.io import load_object, save_grasps
     from effgrasp.sim.penetration import HandGeometry
     from effgrasp.sim.probes import (
@@ -163,14 +152,7 @@ def power_file(
         entries.append(entry)
         obj = load_object(entry)
         points = obj.points.numpy().astype(np.float64)
-
-        def sdf(p, obj=obj):
-            with torch.no_grad():
-                return (
-                    obj.sdf(torch.as_tensor(p, dtype=torch.float32))
-                    .numpy()
-                    .astype(np.float64)
-                )
+        sdf = obj.sdf_numpy
 
         for a in range(angles):
             rot = approach_rotation(a * 2 * np.pi / angles)

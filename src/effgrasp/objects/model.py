@@ -265,6 +265,11 @@ class ObjectModel:
         check_points(points)
         return self.sdf_grid(points)
 
+    def sdf_numpy(self, points: np.ndarray) -> np.ndarray:
+        """:meth:`sdf` for numpy callers (the simulator): (..., 3) float array -> (...) float64, no autograd."""
+        with torch.no_grad():
+            return self.sdf(torch.as_tensor(points, dtype=torch.float32)).cpu().numpy().astype(np.float64)
+
     def nearest_surface_distance(
         self, points: torch.Tensor, return_index: bool = False
     ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:

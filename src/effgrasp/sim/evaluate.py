@@ -79,8 +79,6 @@ class GraspEvaluator:
         self._objects: dict[str, Any] = {}
 
     def _object(self, entry: dict):
-        import torch
-
         from effgrasp.io.grasps import load_object
         from effgrasp.objects import default_cache_dir
 
@@ -97,16 +95,7 @@ class GraspEvaluator:
                 world.register_object(key, obj.mesh)
             points = obj.points.numpy().astype(np.float64)
             repair = {k: obj.repair.get(k) for k in _REPAIR_KEYS}
-
-            def sdf(p: np.ndarray) -> np.ndarray:
-                with torch.no_grad():
-                    return (
-                        obj.sdf(torch.as_tensor(p, dtype=torch.float32))
-                        .numpy()
-                        .astype(np.float64)
-                    )
-
-            self._objects[key] = (key, points, sdf, repair)
+            self._objects[key] = (key, points, obj.sdf_numpy, repair)
         return self._objects[key]
 
     def run(self, entry: dict, state: np.ndarray) -> dict:
