@@ -60,6 +60,7 @@ import trimesh
 
 from effgrasp.atomic import atomic_write_bytes
 from effgrasp.errors import MeshError
+from effgrasp.objects.sdf import mesh_hash
 
 __all__ = ["RepairSettings", "RepairResult", "clean_mesh", "repair_mesh", "surface_distances_mm"]
 
@@ -321,11 +322,8 @@ def surface_distances_mm(
 
 
 def _cache_key(mesh: trimesh.Trimesh, settings: RepairSettings) -> str:
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
-    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
-    h.update(f"{dataclasses.astuple(settings)!r}|{_PROXY_FORMAT}".encode())
-    return h.hexdigest()[:32]
+    key = f"{mesh_hash(mesh)}|{dataclasses.astuple(settings)!r}|{_PROXY_FORMAT}"
+    return hashlib.sha256(key.encode()).hexdigest()[:32]
 
 
 def _read_cached(path: Path) -> RepairResult | None:
@@ -378,13 +376,8 @@ def repair_mesh(
     settings = settings or RepairSettings()
     start = time.perf_counter()
     source_faces = len(mesh.faces)
-    cleaned, clean_steps = clean_mesh(mesh, name)
-    _check_not_flat(cleaned, name)
-    report: dict = {"status": "closed", "steps": [], "reason": None, "source_faces": source_faces,
-                    "open_edges": 0, "spacing_mm": None, "hausdorff_mm": None, "original_to_proxy_mm": None,
-                    "proxy_to_original_mm": None, "mean_distance_mm": None, "buried_source_fraction": None,
-                    "exposed_original_to_proxy_mm": None, "cached": False}
-
+    # The cache first: only meshes that passed every check below were ever cached, and a
+    # hit then skips the cleaning (seconds for a 1M-face scan).
     cache_file = None
     if cache_dir is not None:
         cache_file = Path(cache_dir) / "proxy" / f"{_cache_key(mesh, settings)}.npz"
@@ -392,6 +385,12 @@ def repair_mesh(
         if cached is not None:
             cached.report["seconds"] = time.perf_counter() - start
             return cached
+    cleaned, clean_steps = clean_mesh(mesh, name)
+    _check_not_flat(cleaned, name)
+    report: dict = {"status": "closed", "steps": [], "reason": None, "source_faces": source_faces,
+                    "open_edges": 0, "spacing_mm": None, "hausdorff_mm": None, "original_to_proxy_mm": None,
+                    "proxy_to_original_mm": None, "mean_distance_mm": None, "buried_source_fraction": None,
+                    "exposed_original_to_proxy_mm": None, "cached": False}
 
     proxy = None
     if source_faces > settings.max_faces:
