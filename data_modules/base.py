@@ -9,7 +9,9 @@ Batch (dict), for batch size B, P object points, D = 33 (`rotation: state`) or 2
 - `raw_state` (B, 33): de-normalised canonical-frame state `[t, rot6d(R), q]`;
 - `points`, `normals` (B, P, 3): object points and normals in the frame of `state`;
 - `rotation` (B, 3, 3): the rotation applied to the object (identity in state mode);
-- `object_name` (list of B str), `object_index` (B,), `scale` (B,).
+- `object_name` (list of B str), `object_index` (B,), `scale` (B,);
+- `cloud_group` (B,) long: items with the same value carry the very same `points` and
+  `normals` (training with `grasps_per_cloud > 1`), so a module encodes each cloud once.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from effgrasp.errors import ConfigError
 from effgrasp.hand.normalization import (
     DGA_JOINT_LOWER,
     DGA_JOINT_UPPER,
@@ -91,6 +94,7 @@ class GraspDataset(Dataset):
         self.lower, self.upper = lower, upper
         self.seed = seed
         self.object_index = object_index
+        self._last_pick: tuple[tuple[int, int], torch.Tensor] | None = None
 
     def __len__(self) -> int:
         return int(self.indices.shape[0])
@@ -103,25 +107,33 @@ class GraspDataset(Dataset):
             return torch.cat([cloud[:, :3] / scale, cloud[:, 3:]], dim=1)
         return cloud
 
-    def __getitem__(self, i: int) -> dict:
+    def __getitem__(self, i: int | tuple[int, int]) -> dict:
         # `EpochSampler` encodes the epoch into the index (epoch * len + i) so that the
-        # training subsets are reproducible per epoch, in worker processes too.
-        epoch, i = divmod(int(i), len(self))
+        # training subsets are reproducible per epoch, in worker processes too. With
+        # grasps_per_cloud > 1 it yields (code, leader): the item draws the point subset
+        # of grasp `leader` (same object), so a group of grasps shares one cloud.
+        code, leader = (i, None) if isinstance(i, int) else (int(i[0]), int(i[1]))
+        epoch, i = divmod(int(code), len(self))
         gi = int(self.indices[i])
         name = self.records.object_names[gi]
         scale = float(self.records.scales[gi])
         raw = self.records.states[gi]
         cloud = self._scaled_cloud(name, scale)
+        group = i if leader is None else leader
         # Training sees a fresh subset each epoch (DGA); evaluation a fixed one per item so
         # validation numbers do not move between epochs. Both are seeded, so a resumed
         # run sees exactly what an uninterrupted one does.
-        item_seed = self.seed * 1_000_003 + gi
+        item_seed = self.seed * 1_000_003 + int(self.indices[group])
         gen = torch.Generator().manual_seed(item_seed + 7_777_777 * (epoch + 1) if self.train else item_seed)
         n = cloud.shape[0]
-        if n >= self.num_points:
+        key = (epoch if self.train else -1, group)
+        if self._last_pick is not None and self._last_pick[0] == key:
+            pick = self._last_pick[1]  # a group's items come in a row: draw its subset once
+        elif n >= self.num_points:
             pick = torch.randperm(n, generator=gen)[: self.num_points]
         else:
             pick = torch.randint(n, (self.num_points,), generator=gen)
+        self._last_pick = (key, pick)
         sub = cloud[pick]
         points = sub[:, :3]
         normals = sub[:, 3:6] if sub.shape[1] >= 6 else torch.zeros_like(points)
@@ -142,19 +154,45 @@ class GraspDataset(Dataset):
             "object_name": name,
             "object_index": self.object_index[name],
             "scale": torch.tensor(scale),
+            "cloud_group": int(group),
         }
 
+    def item_objects(self) -> torch.Tensor:
+        """(M,) long object index of each item, for `EpochSampler`'s grouping."""
+        names = self.records.object_names
+        return torch.tensor([self.object_index[names[int(g)]] for g in self.indices], dtype=torch.long)
 
-class EpochSampler(Sampler[int]):
+
+class EpochSampler(Sampler):
     """Shuffles with a permutation seeded by (seed, epoch) and yields `epoch * n + i`.
 
     Lightning calls `set_epoch` on samplers that have it, so epoch e of a run resumed from
     a checkpoint gets the same order, and (through the encoded index) the same point
     subsets, as epoch e of an uninterrupted run.
+
+    With `grasps_per_cloud = g > 1` (and `objects`, the (n,) object index of each item),
+    each object's grasps are shuffled and cut into groups of g, the groups are shuffled,
+    and every item is yielded as `(epoch * n + i, leader)`, the leader being its group's
+    first item: the dataset then gives the group one point subset, and the training step
+    encodes it once for g grasps. Every grasp is still seen once per epoch.
+
+    Args:
+        n: items.
+        seed: seed of the per-epoch orders.
+        shuffle: False yields 0..n-1 in order (no grouping).
+        grasps_per_cloud: group size g >= 1.
+        objects: (n,) long object index per item; required when g > 1.
     """
 
-    def __init__(self, n: int, seed: int = 0, shuffle: bool = True) -> None:
+    def __init__(self, n: int, seed: int = 0, shuffle: bool = True, grasps_per_cloud: int = 1,
+                 objects: torch.Tensor | None = None) -> None:
+        if int(grasps_per_cloud) < 1:
+            raise ConfigError(f"data.grasps_per_cloud must be >= 1, got {grasps_per_cloud}")
+        if grasps_per_cloud > 1 and (objects is None or len(objects) != n):
+            raise ValueError(f"grouping {grasps_per_cloud} grasps per cloud needs the object index of all {n} items")
         self.n, self.seed, self.shuffle, self.epoch = n, seed, shuffle, 0
+        self.grasps_per_cloud = int(grasps_per_cloud)
+        self.objects = objects
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -163,10 +201,31 @@ class EpochSampler(Sampler[int]):
         return self.n
 
     def __iter__(self):
-        order = torch.randperm(self.n, generator=torch.Generator().manual_seed(self.seed * 10_007 + self.epoch)) \
-            if self.shuffle else torch.arange(self.n)
+        gen = torch.Generator().manual_seed(self.seed * 10_007 + self.epoch)
+        order = torch.randperm(self.n, generator=gen) if self.shuffle else torch.arange(self.n)
         base = self.epoch * self.n
-        return iter((base + order).tolist())
+        if self.grasps_per_cloud == 1 or not self.shuffle:
+            return iter((base + order).tolist())
+        order, leaders = self._grouped(order, gen)
+        return iter(zip((base + order).tolist(), leaders.tolist()))
+
+    def _grouped(self, order: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """(n,) shuffled items -> the same items in shuffled groups of one object, and their leaders."""
+        g = self.grasps_per_cloud
+        by_object = order[torch.sort(self.objects[order], stable=True).indices]  # shuffled within each object
+        obj = self.objects[by_object]
+        starts = torch.ones_like(obj, dtype=torch.bool)
+        starts[1:] = obj[1:] != obj[:-1]
+        pos = torch.arange(self.n)
+        first_of_object = torch.cummax(torch.where(starts, pos, torch.zeros_like(pos)), dim=0).values
+        group = torch.cumsum(starts | ((pos - first_of_object) % g == 0), dim=0) - 1  # (n,) group id
+        n_groups = int(group[-1]) + 1
+        group_rank = torch.empty(n_groups, dtype=torch.long)
+        group_rank[torch.randperm(n_groups, generator=gen)] = torch.arange(n_groups)
+        out = torch.sort(group_rank[group] * g + (pos - first_of_object) % g).indices  # shuffled groups, kept whole
+        leader_pos = torch.cummax(torch.where(starts | ((pos - first_of_object) % g == 0), pos, torch.zeros_like(pos)),
+                                  dim=0).values
+        return by_object[out], by_object[leader_pos][out]
 
 
 class GraspDataModule(L.LightningDataModule):
@@ -188,6 +247,10 @@ class GraspDataModule(L.LightningDataModule):
         val_split: which split validation uses ("val" where the dataset has one, else "test").
         downsample: read the `_downsample` grasp file where the dataset has both.
         max_grasps_per_object: keep at most this many grasps per object (None: all).
+        grasps_per_cloud: training batches hold groups of this many grasps of one object
+            that share one point subset, so the encoder (most of a training step's time)
+            runs once per group (1: every grasp its own subset, DGA's way). Needs
+            `rotation: state`: object mode rotates each grasp's cloud differently.
     """
 
     name: ClassVar[str] = "base"
@@ -202,8 +265,14 @@ class GraspDataModule(L.LightningDataModule):
 
     def __init__(self, root: str | Path, num_points: int = 2048, rotation: str = "state", bounds: str | None = None,
                  batch_size: int = 128, eval_batch_size: int | None = None, num_workers: int = 0, seed: int = 0,
-                 val_split: str = "test", downsample: bool = True, max_grasps_per_object: int | None = None) -> None:
+                 val_split: str = "test", downsample: bool = True, max_grasps_per_object: int | None = None,
+                 grasps_per_cloud: int = 1) -> None:
         super().__init__()
+        if int(grasps_per_cloud) < 1:
+            raise ConfigError(f"data.grasps_per_cloud must be >= 1, got {grasps_per_cloud}")
+        if int(grasps_per_cloud) > 1 and rotation != "state":
+            raise ConfigError(f"data.grasps_per_cloud={grasps_per_cloud} needs data.rotation=state: with "
+                              f"rotation={rotation!r} each grasp's cloud is rotated differently and cannot be shared")
         if rotation not in ROTATION_MODES:
             raise ValueError(f"data.rotation must be one of {ROTATION_MODES}, got {rotation!r}")
         bounds = bounds or self.default_bounds
@@ -224,6 +293,7 @@ class GraspDataModule(L.LightningDataModule):
         self.val_split = val_split
         self.downsample = bool(downsample)
         self.max_grasps_per_object = max_grasps_per_object
+        self.grasps_per_cloud = int(grasps_per_cloud)
         self.records: GraspRecords | None = None
         self.splits: dict[str, list[str]] = {}
         self.datasets: dict[str, GraspDataset] = {}
@@ -350,7 +420,11 @@ class GraspDataModule(L.LightningDataModule):
         if not self.datasets:
             self.setup()
         dataset = self.datasets[split]
-        sampler = EpochSampler(len(dataset), self.seed) if shuffle else None
+        sampler = None
+        if shuffle:
+            g = self.grasps_per_cloud
+            sampler = EpochSampler(len(dataset), self.seed, grasps_per_cloud=g,
+                                   objects=dataset.item_objects() if g > 1 else None)
         return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=self.num_workers,
                           collate_fn=collate_grasps, persistent_workers=self.num_workers > 0, drop_last=False)
 

@@ -167,6 +167,62 @@ def test_epoch_sampler_orders_are_seeded_per_epoch() -> None:
     assert second == list(b) and [i - 10 for i in second] != first
 
 
+def test_grouped_sampler_keeps_every_grasp_once_in_object_groups() -> None:
+    from data_modules.base import EpochSampler
+
+    objects = torch.tensor([0] * 7 + [1] * 5 + [2] * 1 + [3] * 11)
+    sampler = EpochSampler(len(objects), seed=2, grasps_per_cloud=4, objects=objects)
+    sampler.set_epoch(3)
+    out = list(sampler)
+    codes = [c - 3 * len(objects) for c, _ in out]
+    assert sorted(codes) == list(range(len(objects)))  # every grasp once per epoch
+    leaders = [leader for _, leader in out]
+    groups: dict[int, list[int]] = {}
+    for i, leader in zip(codes, leaders):
+        groups.setdefault(leader, []).append(i)
+    for leader, members in groups.items():
+        assert leader in members and len(members) <= 4
+        assert len({int(objects[m]) for m in members}) == 1  # one object per group
+        pos = [codes.index(m) for m in members]
+        assert max(pos) - min(pos) == len(pos) - 1  # a group comes in a row
+    # ceil(n_o / 4) groups per object: 2 + 2 + 1 + 3
+    assert len(groups) == 8
+    assert out == list(sampler)  # seeded per epoch
+    sampler.set_epoch(4)
+    assert [c - 4 * len(objects) for c, _ in sampler] != codes
+    with pytest.raises(ValueError, match="grasps_per_cloud must be >= 1"):
+        EpochSampler(4, grasps_per_cloud=0)
+
+
+def test_grasps_per_cloud_batches_share_clouds_and_encode_once(tmp_path) -> None:
+    from effgrasp.errors import ConfigError
+    from effgrasp.modules import FlowMatchingModule
+    from effgrasp.nets import build_net
+
+    write_fixture(DexGraspNetDataModule, tmp_path)
+    dm = DexGraspNetDataModule(root=tmp_path, num_points=128, batch_size=8, grasps_per_cloud=4)
+    dm.setup()
+    batch = next(iter(dm.train_dataloader()))
+    group = batch["cloud_group"]
+    assert len(torch.unique(group)) < len(group)
+    for i in range(len(group)):
+        for j in range(len(group)):
+            if group[i] == group[j]:
+                assert torch.equal(batch["points"][i], batch["points"][j])
+                assert batch["object_name"][i] == batch["object_name"][j]
+    torch.manual_seed(0)
+    net = build_net("small").eval()
+    with torch.no_grad():
+        once = FlowMatchingModule.encode_batch(net, batch)
+        every = net.encode(batch["points"], batch["normals"])
+    assert torch.allclose(once, every, atol=1e-6)
+    # evaluation items keep their own clouds
+    test = next(iter(dm.test_dataloader()))
+    assert len(torch.unique(test["cloud_group"])) == len(test["cloud_group"])
+    with pytest.raises(ConfigError, match="grasps_per_cloud=4 needs data.rotation=state"):
+        DexGraspNetDataModule(root=tmp_path, rotation="object", grasps_per_cloud=4)
+
+
 def test_missing_root_names_path_and_files(tmp_path) -> None:
     dm = DexGraspNetDataModule(root=tmp_path / "nowhere")
     with pytest.raises(DatasetError, match=r"nowhere.*dexgraspnet_shadowhand_downsample\.pt.*grasp\.json"):

@@ -73,10 +73,11 @@ def test_state_size_mismatch_is_reported_before_training(tmp_path, data_root) ->
         _trainer(tmp_path, max_steps=1).fit(FlowMatchingModule(build_net("small", 33)), dm)
 
 
-def test_resume_matches_uninterrupted_training(tmp_path, data_root) -> None:
+@pytest.mark.parametrize("grasps_per_cloud", [1, 3])
+def test_resume_matches_uninterrupted_training(tmp_path, data_root, grasps_per_cloud: int) -> None:
     def run(directory, epochs, ckpt_path=None) -> tuple[FlowMatchingModule, L.Trainer]:
         L.seed_everything(0, workers=True)
-        dm = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8)
+        dm = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8, grasps_per_cloud=grasps_per_cloud)
         module = FlowMatchingModule(build_net("small", 33), ema_decay=0.9)
         ckpt = ModelCheckpoint(dirpath=directory, save_last=True)
         trainer = _trainer(directory, max_epochs=epochs, callbacks=[ckpt], num_sanity_val_steps=0)

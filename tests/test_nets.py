@@ -62,6 +62,28 @@ def test_forward_shapes(preset: str, n_points: int, d_ctx: int) -> None:
         assert cfg.unet.d_model == 512 and cfg.unet.n_blocks == 4 and cfg.unet.n_heads == 8
 
 
+def test_set_abstraction_pools_like_the_plain_formula() -> None:
+    """ReLU after the max-pool (the fast form) gives the values and gradients of
+    max-pooling the full shared MLP's output (PointNet++'s form)."""
+    from effgrasp.nets.pointnet import gather_points
+
+    torch.manual_seed(0)
+    net = build_net("small")
+    pts, nrm = _cloud(3, 256, seed=2)
+    level = net.encoder.levels[0]
+    xyz = pts * net.encoder.config.xyz_scale
+    centres, fast = level(xyz, nrm)
+    idx = knn_group(centres, xyz, level.k)
+    grouped = torch.cat([gather_points(xyz, idx) - centres.unsqueeze(2), gather_points(nrm, idx)], dim=-1)
+    plain = level.mlp(grouped).amax(dim=2)
+    assert torch.equal(fast, plain)
+    weights = torch.randn_like(plain)
+    g_fast = torch.autograd.grad((fast * weights).sum(), list(level.parameters()))
+    g_plain = torch.autograd.grad((plain * weights).sum(), list(level.parameters()))
+    for a, b in zip(g_fast, g_plain):
+        assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)
+
+
 def test_batch_elements_are_independent() -> None:
     torch.manual_seed(0)
     net = build_net("small").eval()

@@ -11,3 +11,4 @@ seed: ${seed}
 val_split: test
 downsample: true
 max_grasps_per_object: null
+grasps_per_cloud: 1      # >1: groups of grasps of one object share a point subset, encoded once

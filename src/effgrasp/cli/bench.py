@@ -24,7 +24,7 @@ _HELPERS = {"timing"}
 def available_benchmarks() -> list[str]:
     """Names of the benchmark modules that ship with this install."""
     names = [m.name for m in pkgutil.iter_modules(benchmarks.__path__) if m.name not in _HELPERS]
-    order = ["hand", "sdf", "mesh", "energy", "sim", "sampler"]
+    order = ["hand", "sdf", "mesh", "energy", "sim", "sampler", "train"]
     return sorted(names, key=lambda n: (order.index(n) if n in order else len(order), n))
 
 

@@ -138,6 +138,27 @@ class GraspGenerationModule(L.LightningModule):
     def loss(self, net: ObjectConditionedNet, batch: dict, generator: torch.Generator) -> torch.Tensor:
         raise NotImplementedError
 
+    @staticmethod
+    def encode_batch(net: ObjectConditionedNet, batch: dict) -> torch.Tensor:
+        """(B, T, C) context of a batch, encoding each distinct cloud once.
+
+        Items with equal `batch["cloud_group"]` carry the same points (the DataModule's
+        `grasps_per_cloud`); their context is computed once and repeated, which is the
+        same tensor as encoding every item.
+        """
+        points, normals = batch["points"], batch.get("normals")
+        group = batch.get("cloud_group")
+        if group is None:
+            return net.encode(points, normals)
+        groups, inverse = torch.unique(group, return_inverse=True)
+        if groups.numel() == group.numel():
+            return net.encode(points, normals)
+        rows = torch.arange(group.numel(), device=group.device)
+        first = torch.full((groups.numel(),), group.numel(), dtype=torch.long, device=group.device)
+        first = first.scatter_reduce(0, inverse, rows, reduce="amin")
+        context = net.encode(points[first], None if normals is None else normals[first])
+        return context[inverse]
+
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         loss = self.loss(self.net, batch, self.step_generator())
         self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=batch["state"].shape[0])

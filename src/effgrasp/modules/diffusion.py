@@ -70,7 +70,7 @@ class DiffusionModule(GraspGenerationModule):
         return sum(w * terms[k].mean() for k, w in self.physics_weights.items())
 
     def loss(self, net: ObjectConditionedNet, batch: dict, generator: torch.Generator) -> torch.Tensor:
-        context = net.encode(batch["points"], batch.get("normals"))
+        context = self.encode_batch(net, batch)
         if self.physics_weights is None:
             return self.diffusion.loss(net.bind(context), batch["state"], generator)
         # The noise loss as GaussianDiffusion.loss computes it, keeping the predicted noise

@@ -38,7 +38,7 @@ class FlowMatchingModule(GraspGenerationModule):
         self.path = LinearPath(sigma_min)
 
     def loss(self, net: ObjectConditionedNet, batch: dict, generator: torch.Generator) -> torch.Tensor:
-        context = net.encode(batch["points"], batch.get("normals"))
+        context = self.encode_batch(net, batch)
         return flow_matching_loss(net.bind(context), batch["state"], generator, path=self.path,
                                   reduction=self.hparams.loss_reduction)
 
