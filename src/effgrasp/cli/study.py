@@ -1,0 +1,81 @@
+"""`effgrasp-study`: the paper's experiments, one resumable command each.
+
+    effgrasp-study main                 # DDPM / DDPM + gradient / flow / flow + gradient / flow + EFF
+    effgrasp-study nfe                  # Suc.6 and Pen against NFE (and time)
+    effgrasp-study ablation             # energy terms, paper Table 3 lines a-f
+    effgrasp-study sensitivity          # s, tau, weights, K, sigma_local
+    effgrasp-study report               # Markdown tables + PNG figures under docs/results/
+    effgrasp-study main --dry-run       # what would run
+
+A finished cell is never recomputed (its record `cell.json` is written last); rerun the
+same command after an interruption. Different --objects / --grasps / --nfe / --seed make
+different cells.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .errors import USER_ERRORS, OneLineArgumentParser, fail
+
+__all__ = ["main"]
+
+
+def _parser() -> OneLineArgumentParser:
+    from ..study.cells import STUDIES, StudyOptions
+
+    d = StudyOptions()
+    p = OneLineArgumentParser(prog="effgrasp-study", description=__doc__.splitlines()[0])
+    p.add_argument("study", choices=[*STUDIES, "report", "list"], help="a study, report, or list (its cells)")
+    p.add_argument("--objects", type=int, default=d.objects, help=f"objects of the split (default {d.objects})")
+    p.add_argument("--grasps", type=int, default=d.grasps, help=f"grasps per object (default {d.grasps})")
+    p.add_argument("--nfe", type=int, default=d.nfe, help=f"steps where a cell does not set them (default {d.nfe})")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--split", default=d.split)
+    p.add_argument("--engine", default=d.engine, choices=["pybullet", "mujoco", "both"])
+    p.add_argument("--workers", type=int, default=None, help="simulation processes (default: all cores)")
+    p.add_argument("--flow-ckpt", default=d.flow_ckpt)
+    p.add_argument("--ddpm-ckpt", default=d.ddpm_ckpt)
+    p.add_argument("--only", default=None, help="comma-separated cell names to run")
+    p.add_argument("--logs", default="logs/studies", help="where the cells' files go (default logs/studies)")
+    p.add_argument("--results", default="docs/results", help="tables and figures (default docs/results)")
+    p.add_argument("--dry-run", action="store_true", help="print the cells that would run")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from ..errors import ConfigError
+    from ..study import StudyOptions, cells_of, run_study, write_reports
+
+    try:
+        for name in ("objects", "grasps", "nfe"):
+            if getattr(args, name) < 1:
+                raise ConfigError(f"--{name} must be >= 1, got {getattr(args, name)}")
+        if args.study == "report":
+            for path in write_reports(Path(args.results)):
+                print(path)
+            return 0
+        if args.study == "list":
+            from ..study.cells import STUDIES
+
+            for study in STUDIES:
+                for cell in cells_of(study):
+                    print(f"{study:12s} {cell.name:22s} {cell.model:5s} {' '.join(cell.overrides)}")
+            return 0
+        options = StudyOptions(split=args.split, objects=args.objects, grasps=args.grasps, nfe=args.nfe,
+                               seed=args.seed, engine=args.engine, workers=args.workers, flow_ckpt=args.flow_ckpt,
+                               ddpm_ckpt=args.ddpm_ckpt)
+        only = [c.strip() for c in args.only.split(",")] if args.only else None
+        run_study(args.study, options, Path(args.logs), Path(args.results), only=only, dry_run=args.dry_run)
+        if not args.dry_run:
+            for path in write_reports(Path(args.results)):
+                print(path)
+    except USER_ERRORS as exc:
+        fail("effgrasp-study", exc)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

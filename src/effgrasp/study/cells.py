@@ -1,0 +1,174 @@
+"""The paper's experiments as lists of cells: one `effgrasp-sample` run each.
+
+A cell is a set of `effgrasp-sample` overrides (model, guidance, energy, steps) on the
+shared settings of a study run (`StudyOptions`: split, objects, grasps per object, NFE,
+seed, engine). Every cell of a study samples the same objects with the same seed, so
+rows differ only in what the cell changes.
+
+Studies (paper section in brackets):
+- `main` (Tables 1-2): DDPM, DDPM + gradient guidance (DGA style), flow matching, flow +
+  gradient guidance, flow + energy-field guidance.
+- `nfe` (Fig. 5): flow + EFF and DDPM + gradient guidance at NFE 5, 10, 20, 50, 100.
+- `ablation` (Table 3): lines a-f of the energy terms under EFF guidance.
+- `sensitivity` (appendix): s, tau, each weight, and K, sigma_local (ours).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+
+from ..errors import ConfigError
+
+__all__ = ["Cell", "StudyOptions", "STUDIES", "cells_of"]
+
+#: The rows of the main comparison: (name, label, model, overrides).
+MAIN_ROWS = (
+    ("ddpm", "DDPM", "ddpm", ("guidance=none",)),
+    ("ddpm_grad", "DDPM + gradient guidance (DGA)", "ddpm", ("guidance=gradient", "energy=original")),
+    ("flow", "Flow matching", "flow", ("guidance=none",)),
+    ("flow_grad", "Flow matching + gradient guidance", "flow", ("guidance=gradient", "energy=eff")),
+    ("flow_eff", "Flow matching + energy-field guidance (EFF-Grasp)", "flow", ("guidance=eff", "energy=eff")),
+)
+
+NFES = (5, 10, 20, 50, 100)
+
+#: Paper Table 3: (line, label, energy config).
+ABLATION_LINES = (
+    ("a", "(a) none (vanilla FM)", None),
+    ("b", "(b) SRF", "srf"),
+    ("c", "(c) ERF", "erf"),
+    ("d", "(d) SRF + ERF", "srf_erf"),
+    ("e", "(e) SRF + ERF + SPF", "eff"),
+    ("f", "(f) all three, DGA's original forms", "original"),
+)
+
+SENSITIVITY = {
+    "scale": ("guidance.scale", (0, 10, 30, 50, 100)),
+    "tau": ("guidance.tau", (0.01, 0.05, 0.1, 0.5, 1.0)),
+    "w_erf": ("energy.w_erf", (0.1, 0.25, 0.4, 0.5, 1.0)),
+    "w_spf": ("energy.w_spf", (0.1, 0.25, 0.4, 0.5, 1.0)),
+    "w_srf": ("energy.w_srf", (0.1, 0.25, 0.4, 0.5, 1.0)),
+    "K": ("guidance.num_proposals", (8, 16, 32, 64, 128)),
+    "sigma_local": ("guidance.sigma_local", (0.02, 0.05, 0.1)),
+}
+
+
+@dataclass(frozen=True)
+class StudyOptions:
+    """Settings shared by every cell of a study run.
+
+    Attributes:
+        split: dataset split whose objects are sampled.
+        objects: number of objects (the split's first, in name order).
+        grasps: grasps per object.
+        nfe: sampling steps where the cell does not set them.
+        seed: sampling seed (the same for every cell).
+        engine: simulation engine(s): "pybullet", "mujoco" or "both".
+        workers: simulation processes (None: all cores).
+        flow_ckpt, ddpm_ckpt: the two checkpoints.
+        n_surface_points: hand points of the energies.
+    """
+
+    split: str = "test"
+    objects: int = 30
+    grasps: int = 16
+    nfe: int = 100
+    seed: int = 0
+    engine: str = "both"
+    workers: int | None = None
+    flow_ckpt: str = "checkpoints/synthetic_small.ckpt"
+    ddpm_ckpt: str = "checkpoints/synthetic_small_ddpm.ckpt"
+    n_surface_points: int = 2048
+
+    def settings(self) -> dict:
+        """What decides a cell's result (workers does not)."""
+        d = asdict(self)
+        d.pop("workers")
+        return d
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One `effgrasp-sample` run of a study.
+
+    Attributes:
+        study: the study's name.
+        name: the cell's name within the study (a file name).
+        label: how tables print it.
+        model: "flow" or "ddpm" (which checkpoint).
+        overrides: `effgrasp-sample` overrides on top of the study options.
+        params: what the cell varies, for tables and figures (e.g. {"nfe": 20}).
+    """
+
+    study: str
+    name: str
+    label: str
+    model: str
+    overrides: tuple[str, ...]
+    params: dict = field(default_factory=dict)
+
+    def key(self, options: StudyOptions) -> str:
+        """A short hash of everything that decides the result: the cell's directory suffix."""
+        blob = json.dumps({"overrides": self.overrides, "model": self.model, **options.settings()}, sort_keys=True)
+        return hashlib.sha1(blob.encode()).hexdigest()[:8]
+
+    def sample_overrides(self, options: StudyOptions) -> list[str]:
+        """The full override list of `effgrasp-sample` for this cell (before `out=`)."""
+        ckpt = options.flow_ckpt if self.model == "flow" else options.ddpm_ckpt
+        base = [
+            "data=synthetic", f"split={options.split}", f"max_objects={options.objects}", f"n={options.grasps}",
+            f"nfe={options.nfe}", f"seed={options.seed}", f"ckpt_path={ckpt}", "evaluate=true",
+            f"eval_engine={options.engine}", f"n_surface_points={options.n_surface_points}",
+        ]
+        if options.workers is not None:
+            base.append(f"eval_workers={options.workers}")
+        # a cell's own setting wins over the study's (e.g. nfe in the efficiency study)
+        mine = {o.split("=", 1)[0] for o in self.overrides}
+        return [o for o in base if o.split("=", 1)[0] not in mine] + list(self.overrides)
+
+
+def _main(study: str = "main") -> list[Cell]:
+    return [Cell(study, name, label, model, overrides) for name, label, model, overrides in MAIN_ROWS]
+
+
+def _nfe() -> list[Cell]:
+    out = []
+    for nfe in NFES:
+        out.append(Cell("nfe", f"flow_eff_nfe{nfe:03d}", f"Flow + EFF, NFE {nfe}", "flow",
+                        ("guidance=eff", "energy=eff", f"nfe={nfe}"), {"method": "flow_eff", "nfe": nfe}))
+        out.append(Cell("nfe", f"ddpm_grad_nfe{nfe:03d}", f"DDPM + gradient, NFE {nfe}", "ddpm",
+                        ("guidance=gradient", "energy=original", f"nfe={nfe}"), {"method": "ddpm_grad", "nfe": nfe}))
+    return out
+
+
+def _ablation() -> list[Cell]:
+    out = []
+    for line, label, energy in ABLATION_LINES:
+        overrides = ("guidance=none",) if energy is None else ("guidance=eff", f"energy={energy}")
+        out.append(Cell("ablation", f"line_{line}", label, "flow", overrides, {"line": line}))
+    return out
+
+
+def _sensitivity() -> list[Cell]:
+    out = []
+    for param, (key, values) in SENSITIVITY.items():
+        for value in values:
+            out.append(Cell("sensitivity", f"{param}_{value:g}", f"{param} = {value:g}", "flow",
+                            ("guidance=eff", "energy=eff", f"{key}={value}"), {"param": param, "value": value}))
+    return out
+
+
+STUDIES = {"main": _main, "nfe": _nfe, "ablation": _ablation, "sensitivity": _sensitivity}
+
+
+def cells_of(study: str) -> list[Cell]:
+    """The cells of a study.
+
+    Raises:
+        ConfigError: unknown study (the message lists the known ones).
+    """
+    if study not in STUDIES:
+        raise ConfigError(f"unknown study {study!r}; expected one of {', '.join(STUDIES)}")
+    return STUDIES[study]()

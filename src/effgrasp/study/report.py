@@ -1,0 +1,217 @@
+"""Turn the studies' cell tables into Markdown tables and PNG figures under docs/results/.
+
+Intervals: 95 % percentile bootstrap over objects (the unit a new object is drawn from):
+each resample draws the study's objects with replacement and averages their per-object
+rates (every object has the same number of grasps). Paired differences between two
+cells resample the same objects for both, since every cell samples the same objects.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_write_bytes
+
+__all__ = ["bootstrap_ci", "paired_difference_ci", "per_object_values", "write_reports", "PAPER_DEXGRASPNET"]
+
+#: The paper's DexGraspNet rows (Table 1 and Table 3), for the direction of each claim.
+PAPER_DEXGRASPNET = {
+    "main": {"ddpm_grad": {"suc6": 53.6, "suc1": 90.4, "pen_mm": 21.5, "div": 0.22, "label": "DGA"},
+             "flow_eff": {"suc6": 67.2, "suc1": 91.2, "pen_mm": 20.7, "div": 0.16, "label": "EFF-Grasp"}},
+    "ablation": {"line_a": (47.0, 90.7, 17.1, 0.16), "line_b": (48.0, 91.2, 16.0, 0.16),
+                 "line_c": (45.5, 90.4, 14.7, 0.15), "line_d": (47.1, 90.8, 15.4, 0.15),
+                 "line_e": (67.2, 91.2, 20.7, 0.16), "line_f": (66.7, 91.1, 20.7, 0.16)},
+}
+
+METRICS = (("suc6_pybullet", "Suc.6 pb"), ("suc6_mujoco", "Suc.6 MJ"), ("suc1_pybullet", "Suc.1 pb"),
+           ("valid_pybullet", "valid pb"), ("valid_mujoco", "valid MJ"))
+
+
+def bootstrap_ci(values: np.ndarray, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of `values (n_objects,)`."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = values[rng.integers(0, values.size, (n_boot, values.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def paired_difference_ci(a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 0,
+                         level: float = 0.95) -> tuple[float, float, float]:
+    """Mean of a - b over objects and its paired bootstrap interval; a, b (n_objects,)."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    d = d[np.isfinite(d)]
+    lo, hi = bootstrap_ci(d, n_boot, seed, level)
+    return float(d.mean()) if d.size else float("nan"), lo, hi
+
+
+def per_object_values(record: dict, metric: str) -> np.ndarray:
+    """(n_objects,) per-object values of `metric` of a cell record, in object-name order."""
+    rows = sorted(record.get("per_object", []), key=lambda o: o["name"])
+    engine = record.get("options", {}).get("engine")
+    out = []
+    for o in rows:
+        value = o.get(metric)
+        if value is None and "_" in metric:  # a single-engine run stores the bare metric
+            base, eng = metric.rsplit("_", 1)
+            value = o.get(base) if eng == engine else None
+        out.append(np.nan if value is None else float(value))
+    return np.asarray(out, dtype=float)
+
+
+def _fmt(x: float | None, digits: int = 1) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _metric_cell(record: dict, metric: str) -> str:
+    values = per_object_values(record, metric)
+    if not np.isfinite(values).any():
+        return "-"
+    lo, hi = bootstrap_ci(values)
+    return f"{np.nanmean(values):.1f} [{lo:.1f}, {hi:.1f}]"
+
+
+def _table(records: list[dict], extra: list[tuple[str, str]] | None = None) -> str:
+    head = ["cell", *[m for _, m in METRICS], "Pen mm", "Div", "agree %", "ms / grasp", "n"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in records:
+        sim = r.get("sim", {})
+        cells = [r["label"], *[_metric_cell(r, key) for key, _ in METRICS], _fmt(sim.get("pen_mm"), 2),
+                 _fmt(sim.get("div"), 3), _fmt(sim.get("agreement")), _fmt(r.get("ms_per_grasp")),
+                 str(sim.get("n", "-"))]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _paper_rows(study: str) -> str:
+    paper = PAPER_DEXGRASPNET.get(study)
+    if not paper:
+        return ""
+    lines = ["", "The paper's DexGraspNet figures (Suc.6 / Suc.1 / Pen mm / Div), for the direction of each "
+             "claim, not the values (another dataset, hand model and simulator set-up):", ""]
+    for name, row in paper.items():
+        if isinstance(row, dict):
+            lines.append(f"- {row['label']} ({name}): {row['suc6']} / {row['suc1']} / {row['pen_mm']} / {row['div']}")
+        else:
+            lines.append(f"- {name}: {' / '.join(str(v) for v in row)}")
+    return "\n".join(lines)
+
+
+def _plot_nfe(records: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for method, style in (("flow_eff", "-o"), ("ddpm_grad", "--s")):
+        rows = sorted((r for r in records if r["params"].get("method") == method), key=lambda r: r["params"]["nfe"])
+        if not rows:
+            continue
+        nfe = [r["params"]["nfe"] for r in rows]
+        ms = [r["ms_per_grasp"] for r in rows]
+        suc = [np.nanmean(per_object_values(r, "suc6_pybullet")) for r in rows]
+        pen = [r["sim"].get("pen_mm", np.nan) for r in rows]
+        for ax, x in zip(axes, (nfe, ms)):
+            ax.plot(x, suc, style, label=f"{method} Suc.6 (pybullet)")
+            ax.plot(x, pen, style, alpha=0.5, label=f"{method} Pen (mm)")
+    axes[0].set_xlabel("NFE")
+    axes[1].set_xlabel("ms per grasp (sampling, CPU)")
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_ylabel("Suc.6 %  /  Pen mm")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _plot_sensitivity(records: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    params = sorted({r["params"]["param"] for r in records})
+    if not params:
+        return
+    fig, axes = plt.subplots(1, len(params), figsize=(3.2 * len(params), 3.2), squeeze=False)
+    for ax, param in zip(axes[0], params):
+        rows = sorted((r for r in records if r["params"]["param"] == param), key=lambda r: r["params"]["value"])
+        x = [r["params"]["value"] for r in rows]
+        for metric, label in (("suc6_pybullet", "Suc.6 pb"), ("suc6_mujoco", "Suc.6 MJ"), ("valid_pybullet", "valid")):
+            ax.plot(x, [np.nanmean(per_object_values(r, metric)) for r in rows], "-o", label=label)
+        ax.plot(x, [r["sim"].get("pen_mm", np.nan) for r in rows], "--", color="grey", label="Pen mm")
+        ax.set_title(param)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _save(fig, path: Path) -> None:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    atomic_write_bytes(path, buf.getvalue())
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def _claims(records: list[dict]) -> str:
+    """Paired differences for the main study's claims (flow + EFF vs the others)."""
+    by = {r["cell"]: r for r in records}
+    lines = []
+    for other in ("ddpm_grad", "flow", "flow_grad", "ddpm"):
+        if "flow_eff" not in by or other not in by:
+            continue
+        for metric in ("suc6_pybullet", "suc6_mujoco", "valid_pybullet"):
+            a, b = per_object_values(by["flow_eff"], metric), per_object_values(by[other], metric)
+            if a.size != b.size or not np.isfinite(a).any():
+                continue
+            d, lo, hi = paired_difference_ci(a, b)
+            lines.append(f"- flow_eff - {other}, {metric}: {d:+.1f} points [{lo:+.1f}, {hi:+.1f}]")
+    return "\n".join(lines)
+
+
+def write_reports(results: Path) -> list[Path]:
+    """For every `<study>_cells.json` under `results`: `<study>.md` (and a PNG where the
+    study has a figure). Returns the files written."""
+    results = Path(results)
+    written = []
+    for table in sorted(results.glob("*_cells.json")):
+        study = table.name[: -len("_cells.json")]
+        records = json.loads(table.read_text())
+        if not records:
+            continue
+        opts = records[0]["options"]
+        parts = [f"# Study `{study}`", "",
+                 f"{len(records)} cells; {opts['objects']} objects of the synthetic {opts['split']} split x "
+                 f"{opts['grasps']} grasps, NFE {opts['nfe']} unless the cell sets it, seed {opts['seed']}, "
+                 f"engine {opts['engine']}. Rates in %, with 95 % bootstrap intervals over objects.", "",
+                 f"    effgrasp-study {study} --objects {opts['objects']} --grasps {opts['grasps']} --nfe {opts['nfe']}",
+                 "", _table(records), _paper_rows(study)]
+        if study == "main":
+            parts += ["", "Paired differences (same objects, bootstrap over objects):", "", _claims(records)]
+        figure = None
+        if study == "nfe":
+            figure = results / "nfe.png"
+            _plot_nfe(records, figure)
+        elif study == "sensitivity":
+            figure = results / "sensitivity.png"
+            _plot_sensitivity(records, figure)
+        if figure is not None and figure.is_file():
+            parts += ["", f"![{study}]({figure.name})"]
+            written.append(figure)
+        out = results / f"{study}.md"
+        atomic_write_bytes(out, ("\n".join(parts) + "\n").encode())
+        written.append(out)
+    return written

@@ -1,0 +1,76 @@
+"""effgrasp-study: cells, resumable runs, tables and bootstrap intervals."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from effgrasp.errors import ConfigError
+from effgrasp.study import StudyOptions, bootstrap_ci, cells_of, paired_difference_ci, run_study, write_reports
+from effgrasp.study import runner
+from effgrasp.study.cells import STUDIES
+
+TINY = StudyOptions(objects=1, grasps=2, nfe=2, engine="pybullet", workers=1)
+
+
+def test_every_study_has_distinct_cells_and_the_paper_settings() -> None:
+    for study in STUDIES:
+        cells = cells_of(study)
+        assert len({c.name for c in cells}) == len(cells)
+        assert len({c.key(TINY) for c in cells}) == len(cells)
+    main = {c.name: c for c in cells_of("main")}
+    assert main["ddpm_grad"].model == "ddpm" and "energy=original" in main["ddpm_grad"].overrides
+    assert "guidance=eff" in main["flow_eff"].overrides
+    sens = [c for c in cells_of("sensitivity") if c.params["param"] == "scale"]
+    assert [c.params["value"] for c in sens] == [0, 10, 30, 50, 100]
+    # the cell's own nfe replaces the study's
+    nfe5 = next(c for c in cells_of("nfe") if c.name == "flow_eff_nfe005")
+    assert [o for o in nfe5.sample_overrides(TINY) if o.startswith("nfe=")] == ["nfe=5"]
+    with pytest.raises(ConfigError, match="unknown study 'mian'"):
+        cells_of("mian")
+
+
+def test_bootstrap_intervals() -> None:
+    assert bootstrap_ci(np.full(10, 40.0)) == (40.0, 40.0)
+    rng = np.random.default_rng(0)
+    values = rng.choice([0.0, 100.0], size=30)
+    lo, hi = bootstrap_ci(values)
+    assert lo < values.mean() < hi and hi - lo < 50
+    wide = bootstrap_ci(values[:5])
+    assert wide[1] - wide[0] > hi - lo  # fewer objects, wider interval
+    d, dlo, dhi = paired_difference_ci(values + 10.0, values)
+    assert d == pytest.approx(10.0) and dlo == pytest.approx(10.0) and dhi == pytest.approx(10.0)
+
+
+def test_study_runs_resumes_and_reports(tmp_path, monkeypatch) -> None:
+    logs, results = tmp_path / "logs", tmp_path / "results"
+    records = run_study("ablation", TINY, logs, results, only=["line_a"], progress=False)
+    assert len(records) == 1 and records[0]["cell"] == "line_a" and records[0]["sim"]["n"] == 2
+    assert records[0]["command"].startswith("effgrasp-sample ") and "guidance=none" in records[0]["command"]
+    assert records[0]["commit"] and records[0]["machine"]
+    table = json.loads((results / "ablation_cells.json").read_text())
+    assert [r["cell"] for r in table] == ["line_a"]
+    assert (results / "ablation_cells.csv").read_text().splitlines()[0].startswith("study,cell,label")
+
+    def no_rerun(*args, **kwargs):
+        raise AssertionError("a finished cell was recomputed")
+
+    monkeypatch.setattr(runner, "_run_cell", no_rerun)
+    assert len(run_study("ablation", TINY, logs, results, only=["line_a"], progress=False)) == 1
+    # other settings are other cells
+    with pytest.raises(AssertionError, match="recomputed"):
+        run_study("ablation", StudyOptions(objects=1, grasps=3, nfe=2, engine="pybullet", workers=1), logs, results,
+                  only=["line_a"], progress=False)
+    written = write_reports(results)
+    text = (results / "ablation.md").read_text()
+    assert results / "ablation.md" in written and "(a) none (vanilla FM)" in text and "line_e: 67.2" in text
+
+
+def test_missing_checkpoint_and_unknown_cell_are_named(tmp_path) -> None:
+    opts = StudyOptions(objects=1, grasps=2, nfe=2, ddpm_ckpt=str(tmp_path / "none.ckpt"))
+    with pytest.raises(FileNotFoundError, match=r"ddpm checkpoint .*none\.ckpt does not exist"):
+        run_study("main", opts, tmp_path / "l", tmp_path / "r", progress=False)
+    with pytest.raises(ConfigError, match="no cell named nope"):
+        run_study("main", opts, tmp_path / "l", tmp_path / "r", only=["nope"], progress=False)
