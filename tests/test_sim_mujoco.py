@@ -164,6 +164,58 @@ def test_jammed_grasp_is_expelled_not_clamped(mj: MujocoWorld, box, probes):
     assert soft_after > 0.0015, (after, soft_after)
 
 
+#: A grasp of the embedded dataset (object l_shape_020: two bars, two convex parts;
+#: Pen 1.9 mm) that pybullet holds: the hand starts 2.2 and 2.3 mm deep in the two parts.
+L_SHAPE_GRASP = [
+    -0.1093142181634903, 0.10851748287677765, 0.06302830576896667, -0.7108820676803589, -0.3774159848690033,
+    -0.5934677720069885, -0.3134676218032837, 0.9253972172737122, -0.2130211591720581, -0.14046405255794525,
+    0.3706356883049011, -0.3210037052631378, 1.0013362169265747, 1.0597772598266602, 1.0058330297470093,
+    0.13413426280021667, 0.6332433819770813, 0.38968625664711, 0.5665143132209778, 0.1838858425617218,
+    0.4245977997779846, 0.44277527928352356, 0.5259267687797546, 0.7850000262260437, -0.026961857452988625,
+    0.6689528226852417, 0.09104879200458527, 0.0, -0.05370650067925453, 0.7263875007629395,
+    0.09320802986621857, -0.1296323537826538, -0.4008710980415344,
+]
+
+
+def test_compound_object_keeps_its_convex_parts_and_is_not_ejected():
+    """MuJoCo's object is one mesh geom per convex part of the OBJ pybullet loads, not
+    the convex hull of the whole object. (`decomposition.convex_parts` reads that OBJ as a
+    single geometry with trimesh 5, and MuJoCo hulls each mesh geom: the L-shape's inner
+    corner was filled, this grasp started 2.1 cm deep in it and the object was thrown
+    32 cm during the settle phase; pybullet: 2.2 cm.) The parts of the one body never
+    collide with each other, and the grasp, a few mm deep in both parts, settles as in
+    pybullet and holds."""
+    from effgrasp.io.grasps import load_object
+    from effgrasp.sim.decomposition import convex_parts_file
+    from effgrasp.sim.mujoco_world import object_parts
+
+    mesh = load_object({"name": "l_shape_020", "recipe": {"family": "l_shape", "seed": 20}, "scale": 1.0}).mesh
+    path, _ = convex_parts_file(mesh)
+    groups = sum(line.startswith("o ") for line in path.read_text().splitlines())
+    parts = object_parts(mesh)
+    assert len(parts) == groups >= 2
+    hull_volume = sum(trimesh.convex.convex_hull(p).volume for p in parts)
+    assert hull_volume < 1.1 * mesh.volume < 1.1 * mesh.convex_hull.volume  # the corner is not filled
+    world = MujocoWorld(SimProtocol())
+    world.register_object("l", mesh)
+    om = world._models["l"]
+    assert len(om.obj_geoms) == len(parts)
+    world._reset(om, np.array([1.0, 0.0, 0.0]), np.eye(3), np.zeros(24))  # hand 1 m away
+    assert om.data.ncon == 0  # no part-part contacts
+    state = np.asarray(L_SHAPE_GRASP)
+    world._reset(om, state[:3], rot6d_to_matrix_np(state[3:9]), np.clip(state[9:], world.lower, world.upper))
+    d = om.data
+    depth = {}
+    for c in d.contact[: d.ncon]:
+        part = int(c.geom[1] if int(om.model.geom_bodyid[c.geom[1]]) == om.obj_body else c.geom[0])
+        depth[part] = max(depth.get(part, 0.0), -float(c.dist))
+    assert len(depth) >= 2 and 0.001 < max(depth.values()) < 0.005, depth  # a few mm in two parts
+    out = world.run_grasp(state, "l")
+    assert out.error is None
+    assert out.settle_displacement < 0.035, out.settle_displacement  # before: 0.32 m
+    assert all(out.passed.values()), out.displacement
+
+
 def test_agreement_statistics_by_hand():
     # 10 grasps: both pass 4, a only 1, b only 2, both fail 3.
     a = [1, 1, 1, 1, 1, 0, 0, 0, 0, 0]

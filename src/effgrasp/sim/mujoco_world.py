@@ -8,8 +8,9 @@ independent solver and contact model. What is shared with pybullet and what is n
 Shared (the protocol, `SimProtocol`): gravity, dt, the settle and force step counts, the
 six directions one after another without reset (or with, `reset_between_directions`),
 the 2 cm threshold, friction 2.0, object density 1000 kg/m^3 with mass = density x mesh
-volume and the diagonal mesh inertia, the object's convex parts
-(`effgrasp.sim.decomposition.convex_parts`, the very OBJ pybullet loads), and the grip
+volume and the diagonal mesh inertia, the object's convex parts (the very OBJ pybullet
+loads, `effgrasp.sim.decomposition.convex_parts_file`, one mesh geom per part: see
+`object_parts`), and the grip
 (`SimProtocol.grip`: by default the bounded grip, every finger within `squeeze_distance`
 of the object closing `grip_angle` past its pose under the ShadowHand's joint torque
 limits; `grip="depth"`, the old millimetre squeeze with the one cap `joint_max_force`).
@@ -85,7 +86,7 @@ import numpy as np
 from effgrasp.sim.protocol import DIRECTIONS, SimProtocol
 from effgrasp.sim.world import GraspOutcome, rot6d_to_matrix_np
 
-__all__ = ["MujocoSettings", "MujocoWorld", "hand_mjcf"]
+__all__ = ["MujocoSettings", "MujocoWorld", "hand_mjcf", "object_parts"]
 
 FINGER_PREFIXES = ("FF", "MF", "RF", "LF", "TH")
 PREFIX = "robot0:"
@@ -248,6 +249,38 @@ def hand_mjcf(protocol: SimProtocol, settings: MujocoSettings) -> tuple[str, lis
     return "\n".join(asset_lines), world, actuators
 
 
+def object_parts(mesh) -> list[np.ndarray]:
+    """The vertices of each convex part of `mesh`: the parts of the OBJ pybullet loads
+    (`effgrasp.sim.decomposition.convex_parts_file`), one array per ``o`` group.
+
+    The OBJ is read here, not through `decomposition.convex_parts`: trimesh 5.x loads
+    that file as *one* geometry (it does not split on ``o``), and MuJoCo takes the convex
+    hull of each mesh geom, so an L-shape, a mug or a torus became its convex hull (the
+    hole and the inner corner filled in) and a grasp through the hole started up to
+    2.5 cm deep in it: the object was ejected while settling (issue 11).
+    """
+    from effgrasp.sim.decomposition import convex_parts_file
+
+    path, _ = convex_parts_file(mesh)
+    verts: list[list[float]] = []
+    groups: list[set[int]] = [set()]
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("v "):
+            verts.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("o ") or line.startswith("g "):
+            if groups[-1]:
+                groups.append(set())
+        elif line.startswith("f "):
+            for token in line.split()[1:]:
+                k = int(token.split("/")[0])
+                groups[-1].add(k - 1 if k > 0 else len(verts) + k)
+    table = np.asarray(verts, dtype=np.float64)
+    parts = [table[sorted(g)] for g in groups if len(g) >= 4]
+    if not parts:
+        raise ValueError(f"no convex part with 4 or more vertices in {path}")
+    return parts
+
+
 def _object_mjcf(parts: list, center: np.ndarray, mass: float, inertia: np.ndarray) -> tuple[str, list[str]]:
     assets, body = [], [
         f'<body name="object" pos="{_f(center)}">',
@@ -255,7 +288,7 @@ def _object_mjcf(parts: list, center: np.ndarray, mass: float, inertia: np.ndarr
         f'<inertial pos="0 0 0" mass="{mass:.9g}" diaginertia="{_f(inertia)}"/>',
     ]
     for i, part in enumerate(parts):
-        verts = np.asarray(part.vertices, dtype=np.float64) - center
+        verts = np.asarray(part, dtype=np.float64) - center
         assets.append(f'<mesh name="object_part{i}" vertex="{_f(verts)}"/>')
         body.append(f'<geom name="object_part{i}" class="object" type="mesh" mesh="object_part{i}"/>')
     body.append("</body>")
@@ -396,11 +429,9 @@ class MujocoWorld:
         """
         if key in self._models:
             return
-        from effgrasp.sim.decomposition import convex_parts
-
         if self.protocol.self_collision:
             raise ValueError("the MuJoCo engine does not model hand self-collision (SimProtocol.self_collision)")
-        parts = convex_parts(mesh)
+        parts = object_parts(mesh)
         center = np.asarray(mesh.center_mass, dtype=np.float64)
         mass = self.protocol.object_density * float(mesh.volume)
         inertia = np.maximum(
