@@ -179,8 +179,8 @@ L_SHAPE_GRASP = [
 
 def test_compound_object_keeps_its_convex_parts_and_is_not_ejected():
     """MuJoCo's object is one mesh geom per convex part of the OBJ pybullet loads, not
-    the convex hull of the whole object. (`decomposition.convex_parts` reads that OBJ as a
-    single geometry with trimesh 5, and MuJoCo hulls each mesh geom: the L-shape's inner
+    the convex hull of the whole object. (trimesh 5 reads that OBJ as a single geometry,
+    and MuJoCo hulls each mesh geom: the L-shape's inner
     corner was filled, this grasp started 2.1 cm deep in it and the object was thrown
     32 cm during the settle phase; pybullet: 2.2 cm.) The parts of the one body never
     collide with each other, and the grasp, a few mm deep in both parts, settles as in
@@ -193,6 +193,9 @@ def test_compound_object_keeps_its_convex_parts_and_is_not_ejected():
     path, _ = convex_parts_file(mesh)
     groups = sum(line.startswith("o ") for line in path.read_text().splitlines())
     parts = object_parts(mesh)
+    from effgrasp.sim.decomposition import convex_parts
+
+    assert len(convex_parts(mesh)) == len(parts)  # the trimesh view of the same parts
     assert len(parts) == groups >= 2
     hull_volume = sum(trimesh.convex.convex_hull(p).volume for p in parts)
     assert hull_volume < 1.1 * mesh.volume < 1.1 * mesh.convex_hull.volume  # the corner is not filled

@@ -22,7 +22,7 @@ import trimesh
 
 from effgrasp.sim.urdf import cache_dir
 
-__all__ = ["CONVEX_RATIO", "convex_parts", "convex_parts_file", "mesh_digest"]
+__all__ = ["CONVEX_RATIO", "convex_parts", "convex_parts_file", "mesh_digest", "read_parts_file"]
 
 #: A mesh whose volume is at least this fraction of its hull's is treated as convex.
 CONVEX_RATIO = 0.99
@@ -155,12 +155,37 @@ def convex_parts_file(
     return path, method
 
 
-def convex_parts(
-    mesh: trimesh.Trimesh, cache: Path | None = None
-) -> list[trimesh.Trimesh]:
-    """The convex parts of `mesh` (from the cache when possible), as trimeshes."""
+def read_parts_file(path: str | os.PathLike[str]) -> list[np.ndarray]:
+    """The vertices of each part of a parts OBJ (one array per ``o``/``g`` group).
+
+    Read by hand, not with trimesh: trimesh 5.x loads the file as *one* geometry (it does
+    not split on ``o``), and both simulators need the parts apart (MuJoCo takes the
+    convex hull of each mesh geom, so one geometry turned an L-shape, a mug or a torus
+    into its convex hull; issue 11).
+
+    Raises:
+        ValueError: no part with 4 or more vertices (naming the file).
+    """
+    verts: list[list[float]] = []
+    groups: list[set[int]] = [set()]
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("v "):
+            verts.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("o ") or line.startswith("g "):
+            if groups[-1]:
+                groups.append(set())
+        elif line.startswith("f "):
+            for token in line.split()[1:]:
+                k = int(token.split("/")[0])
+                groups[-1].add(k - 1 if k > 0 else len(verts) + k)
+    table = np.asarray(verts, dtype=np.float64)
+    parts = [table[sorted(g)] for g in groups if len(g) >= 4]
+    if not parts:
+        raise ValueError(f"no convex part with 4 or more vertices in {path}")
+    return parts
+
+
+def convex_parts(mesh: trimesh.Trimesh, cache: Path | None = None) -> list[trimesh.Trimesh]:
+    """The convex parts of `mesh` (from the cache when possible), one convex trimesh each."""
     path, _ = convex_parts_file(mesh, cache)
-    scene = trimesh.load(
-        path, force="scene", process=False, group_material=False, split_object=True
-    )
-    return [g for g in scene.geometry.values()]
+    return [trimesh.convex.convex_hull(v) for v in read_parts_file(path)]

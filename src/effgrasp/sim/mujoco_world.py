@@ -251,34 +251,12 @@ def hand_mjcf(protocol: SimProtocol, settings: MujocoSettings) -> tuple[str, lis
 
 def object_parts(mesh) -> list[np.ndarray]:
     """The vertices of each convex part of `mesh`: the parts of the OBJ pybullet loads
-    (`effgrasp.sim.decomposition.convex_parts_file`), one array per ``o`` group.
-
-    The OBJ is read here, not through `decomposition.convex_parts`: trimesh 5.x loads
-    that file as *one* geometry (it does not split on ``o``), and MuJoCo takes the convex
-    hull of each mesh geom, so an L-shape, a mug or a torus became its convex hull (the
-    hole and the inner corner filled in) and a grasp through the hole started up to
-    2.5 cm deep in it: the object was ejected while settling (issue 11).
-    """
-    from effgrasp.sim.decomposition import convex_parts_file
+    (`effgrasp.sim.decomposition.convex_parts_file`), one array per part, one MuJoCo mesh
+    geom each (`decomposition.read_parts_file` says why the file is not read by trimesh)."""
+    from effgrasp.sim.decomposition import convex_parts_file, read_parts_file
 
     path, _ = convex_parts_file(mesh)
-    verts: list[list[float]] = []
-    groups: list[set[int]] = [set()]
-    for line in Path(path).read_text().splitlines():
-        if line.startswith("v "):
-            verts.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("o ") or line.startswith("g "):
-            if groups[-1]:
-                groups.append(set())
-        elif line.startswith("f "):
-            for token in line.split()[1:]:
-                k = int(token.split("/")[0])
-                groups[-1].add(k - 1 if k > 0 else len(verts) + k)
-    table = np.asarray(verts, dtype=np.float64)
-    parts = [table[sorted(g)] for g in groups if len(g) >= 4]
-    if not parts:
-        raise ValueError(f"no convex part with 4 or more vertices in {path}")
-    return parts
+    return read_parts_file(path)
 
 
 def _object_mjcf(parts: list, center: np.ndarray, mass: float, inertia: np.ndarray) -> tuple[str, list[str]]:
