@@ -63,6 +63,15 @@ def test_study_runs_resumes_and_reports(tmp_path, monkeypatch) -> None:
     with pytest.raises(AssertionError, match="recomputed"):
         run_study("ablation", StudyOptions(objects=1, grasps=3, nfe=2, engine="pybullet", workers=1), logs, results,
                   only=["line_a"], progress=False)
+    from effgrasp.viz.figure import grasp_grid
+
+    grasps = records[0]["grasps"]
+    png = grasp_grid({"vanilla": grasps, "again": grasps}, tmp_path / "grid.png")
+    import matplotlib.image
+
+    image = matplotlib.image.imread(png)
+    assert image.shape[1] == 2 * image.shape[0]  # one row of two 3 x 3 inch panels
+    assert image[..., :3].std() > 0.05  # something was drawn
     written = write_reports(results)
     text = (results / "ablation.md").read_text()
     assert results / "ablation.md" in written and "(a) none (vanilla FM)" in text and "line_e: 67.2" in text

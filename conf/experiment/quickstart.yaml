@@ -12,6 +12,7 @@ init_from: checkpoints/synthetic_small.ckpt   # fine-tune from the shipped weigh
 data:
   batch_size: 64
   num_points: 256
+  grasps_per_cloud: 4
 trainer:
   max_epochs: 1
   limit_train_batches: 60

@@ -182,6 +182,18 @@ def _claims(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _qualitative(records: list[dict], path: Path, max_objects: int = 4) -> Path | None:
+    """Vanilla and guided grasps of the first objects, side by side (needs the grasp files)."""
+    from ..viz.figure import grasp_grid
+
+    by = {r["cell"]: r for r in records}
+    columns = {by[c]["label"]: Path(by[c]["grasps"]) for c in ("flow", "flow_eff", "ddpm_grad")
+               if c in by and by[c].get("grasps") and Path(by[c]["grasps"]).is_file()}
+    if len(columns) < 2:
+        return None
+    return grasp_grid(columns, path, max_objects=max_objects)
+
+
 def write_reports(results: Path) -> list[Path]:
     """For every `<study>_cells.json` under `results`: `<study>.md` (and a PNG where the
     study has a figure). Returns the files written."""
@@ -201,6 +213,10 @@ def write_reports(results: Path) -> list[Path]:
                  "", _table(records), _paper_rows(study)]
         if study == "main":
             parts += ["", "Paired differences (same objects, bootstrap over objects):", "", _claims(records)]
+            grid = _qualitative(records, results / "qualitative.png")
+            if grid is not None:
+                parts += ["", f"![grasps]({grid.name})"]
+                written.append(grid)
         figure = None
         if study == "nfe":
             figure = results / "nfe.png"

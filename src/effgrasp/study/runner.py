@@ -126,7 +126,7 @@ def _run_cell(cell: Cell, options: StudyOptions, directory: Path) -> dict:
     return {
         "study": cell.study, "cell": cell.name, "label": cell.label, "model": cell.model, "params": cell.params,
         "overrides": list(cell.overrides), "options": asdict(options), "key": cell.key(options),
-        "command": "effgrasp-sample " + " ".join(overrides),
+        "command": "effgrasp-sample " + " ".join(overrides), "grasps": summary["grasps"],
         "objects": summary["objects"], "ms_per_grasp": summary["ms_per_grasp"], "seconds": summary["seconds"],
         "wall_seconds": time.perf_counter() - start, "sim": summary.get("sim", {}), "energy": summary["energy"],
         "per_object": per_object, "commit": _commit(), "machine": _machine(),
