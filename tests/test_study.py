@@ -32,6 +32,16 @@ def test_every_study_has_distinct_cells_and_the_paper_settings() -> None:
         cells_of("mian")
 
 
+def test_retrained_checkpoint_makes_new_cells(tmp_path) -> None:
+    ckpt = tmp_path / "flow.ckpt"
+    ckpt.write_bytes(b"weights v1")
+    cell = cells_of("main")[2]
+    opts = StudyOptions(flow_ckpt=str(ckpt))
+    before = cell.key(opts)
+    ckpt.write_bytes(b"weights v2, retrained")
+    assert cell.key(opts) != before
+
+
 def test_bootstrap_intervals() -> None:
     assert bootstrap_ci(np.full(10, 40.0)) == (40.0, 40.0)
     rng = np.random.default_rng(0)
@@ -75,6 +85,14 @@ def test_study_runs_resumes_and_reports(tmp_path, monkeypatch) -> None:
     written = write_reports(results)
     text = (results / "ablation.md").read_text()
     assert results / "ablation.md" in written and "(a) none (vanilla FM)" in text and "line_e: 67.2" in text
+    from effgrasp.study.report import update_results_md
+
+    md = tmp_path / "RESULTS.md"
+    md.write_text("# Results\n\nWhat we found: by hand.\n")
+    update_results_md(md, [results / "ablation.md"])
+    update_results_md(md, [results / "ablation.md"])  # idempotent: the block is replaced
+    body = md.read_text()
+    assert "What we found: by hand." in body and body.count("## Study `ablation`") == 1
 
 
 def test_missing_checkpoint_and_unknown_cell_are_named(tmp_path) -> None:

@@ -44,18 +44,28 @@ def _parser() -> OneLineArgumentParser:
     return p
 
 
+def _report(results: Path) -> None:
+    from ..study.report import update_results_md, write_reports
+
+    written = write_reports(results)
+    for path in written:
+        print(path)
+    pages = [p for p in written if p.suffix == ".md"]
+    if pages:
+        print(update_results_md(results.parent / "RESULTS.md", pages))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from ..errors import ConfigError
-    from ..study import StudyOptions, cells_of, run_study, write_reports
+    from ..study import StudyOptions, cells_of, run_study
 
     try:
         for name in ("objects", "grasps", "nfe"):
             if getattr(args, name) < 1:
                 raise ConfigError(f"--{name} must be >= 1, got {getattr(args, name)}")
         if args.study == "report":
-            for path in write_reports(Path(args.results)):
-                print(path)
+            _report(Path(args.results))
             return 0
         if args.study == "list":
             from ..study.cells import STUDIES
@@ -70,8 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         only = [c.strip() for c in args.only.split(",")] if args.only else None
         run_study(args.study, options, Path(args.logs), Path(args.results), only=only, dry_run=args.dry_run)
         if not args.dry_run:
-            for path in write_reports(Path(args.results)):
-                print(path)
+            _report(Path(args.results))
     except USER_ERRORS as exc:
         fail("effgrasp-study", exc)
     return 0

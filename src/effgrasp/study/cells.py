@@ -15,8 +15,10 @@ Studies (paper section in brackets):
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
+from pathlib import Path
 from dataclasses import asdict, dataclass, field
 
 from ..errors import ConfigError
@@ -53,6 +55,24 @@ SENSITIVITY = {
     "K": ("guidance.num_proposals", (8, 16, 32, 64, 128)),
     "sigma_local": ("guidance.sigma_local", (0.02, 0.05, 0.1)),
 }
+
+
+@functools.lru_cache(maxsize=16)
+def _digest(path: str, size: int, mtime_ns: int) -> str:
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:12]
+
+
+def file_digest(path: str | Path) -> str | None:
+    """Content hash of a file (cached per size and mtime), None when it does not exist."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    st = p.stat()
+    return _digest(str(p.resolve()), st.st_size, st.st_mtime_ns)
 
 
 @dataclass(frozen=True)
@@ -110,8 +130,11 @@ class Cell:
     params: dict = field(default_factory=dict)
 
     def key(self, options: StudyOptions) -> str:
-        """A short hash of everything that decides the result: the cell's directory suffix."""
-        blob = json.dumps({"overrides": self.overrides, "model": self.model, **options.settings()}, sort_keys=True)
+        """A short hash of everything that decides the result, the checkpoint's content
+        included (a retrained model makes new cells): the cell's directory suffix."""
+        ckpt = options.flow_ckpt if self.model == "flow" else options.ddpm_ckpt
+        blob = json.dumps({"overrides": self.overrides, "model": self.model, "weights": file_digest(ckpt),
+                           **options.settings()}, sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:8]
 
     def sample_overrides(self, options: StudyOptions) -> list[str]:

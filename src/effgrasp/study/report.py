@@ -15,7 +15,10 @@ import numpy as np
 
 from ..atomic import atomic_write_bytes
 
-__all__ = ["bootstrap_ci", "paired_difference_ci", "per_object_values", "write_reports", "PAPER_DEXGRASPNET"]
+__all__ = ["bootstrap_ci", "paired_difference_ci", "per_object_values", "update_results_md", "write_reports",
+           "PAPER_DEXGRASPNET"]
+
+BEGIN, END = "<!-- studies:begin (written by effgrasp-study report) -->", "<!-- studies:end -->"
 
 #: The paper's DexGraspNet rows (Table 1 and Table 3), for the direction of each claim.
 PAPER_DEXGRASPNET = {
@@ -231,3 +234,20 @@ def write_reports(results: Path) -> list[Path]:
         atomic_write_bytes(out, ("\n".join(parts) + "\n").encode())
         written.append(out)
     return written
+
+
+def update_results_md(path: Path, study_pages: list[Path]) -> Path:
+    """Put the study pages between the markers of docs/RESULTS.md (created if absent);
+    the text outside the markers (the findings, written by hand) is kept."""
+    path = Path(path)
+    text = path.read_text() if path.is_file() else f"# Results\n\n{BEGIN}\n{END}\n"
+    if BEGIN not in text or END not in text:
+        text = text.rstrip() + f"\n\n{BEGIN}\n{END}\n"
+    blocks = []
+    for page in study_pages:
+        body = page.read_text().replace("](", f"]({page.parent.name}/") if page.parent != path.parent else page.read_text()
+        blocks.append("\n".join(("#" + line) if line.startswith("#") else line for line in body.splitlines()))
+    head, rest = text.split(BEGIN, 1)
+    tail = rest.split(END, 1)[1]
+    atomic_write_bytes(path, (head + BEGIN + "\n" + "\n\n".join(blocks) + "\n" + END + tail).encode())
+    return path
