@@ -201,8 +201,28 @@ def test_energies_equal_the_previous_implementation(hand2048: ShadowHand, mug: O
     for name in ("erf", "spf", "srf", "total"):
         diff = float((getattr(new, name) - getattr(old, name)).abs().max())
         assert diff <= 1e-4, f"{variant} {name}: {diff * 1e3:.4f} mm from the previous implementation"
-    # The culled lookups are the same grid interpolations at the same coordinates.
-    assert torch.equal(new.erf, old.erf) and torch.equal(new.spf, old.spf)
+    # SDFGrid now feeds grid_sample p * factor + offset (no clamp of its own): the same
+    # interpolation up to float32 rounding (~4e-8 m), far inside the 0.1 mm budget.
+
+
+@pytest.mark.parametrize("states", ["random", "near"])
+def test_paper_energy_within_a_tenth_of_a_millimetre_on_the_benchmark_states(
+        hand2048: ShadowHand, mug: ObjectModel, states: str) -> None:
+    """Issue 12 item 2: ERF and SPF within 0.1 mm of the previous implementation on the
+    energy benchmark's state sets (fewer grasps), SRF unchanged."""
+    from energy_reference import reference_energy
+
+    from effgrasp.benchmarks.energy import near_states, random_states
+
+    h = (random_states(hand2048, 256, seed=3).reshape(4, 64, -1) if states == "random"
+         else near_states(hand2048, mug, 4, 64, seed=3))
+    energy = PhysicsEnergy()
+    with torch.no_grad():
+        new, old = energy(hand2048, mug, h), reference_energy(energy, hand2048, mug, h)
+    for name in ("erf", "spf"):
+        diff = float((getattr(new, name) - getattr(old, name)).abs().max())
+        assert diff <= 1e-4, f"{states} {name}: {diff * 1e3:.4f} mm from the previous implementation"
+    assert torch.equal(new.srf, old.srf)
 
 
 def test_culling_switches_and_the_erf_only_ablation_match(hand2048: ShadowHand, mug: ObjectModel) -> None:

@@ -25,7 +25,11 @@ One lookup per cluster centre then bounds all of its members:
 Points of the remaining clusters are provably not in the Top-K (their |SDF| > T) and
 not deeper than the deepest point found: the ERF's max and the SPF's Top-K over the
 candidates equal those over all points, with the same lookups (the grid is
-interpolated at exactly the same coordinates, so the values agree bit for bit). A
+interpolated at exactly the same coordinates, so the values agree bit for bit with
+`obj.sdf(surface)`). Issue 12 tightened the bounds: within the grid's box a ball's
+widening is min(L r, r + 2 e) (`_widening`), members are bounded by their own fixed
+distance to their sub-sphere's centre before any lookup, and spheres or sub-spheres
+wholly inside the object bound the ERF from below. A
 far-away hand is no special case: pass 1 always covers K points, wherever the hand is.
 """
 
@@ -70,11 +74,59 @@ def _rows(buf_t: torch.Tensor | None, pts: torch.Tensor, rows: torch.Tensor, idx
     return pts[rows, idx]
 
 
+def _box(obj, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The grid box's (3,) lower and upper corners in `like`'s dtype and device."""
+    grid = obj.sdf_grid
+    return (torch.as_tensor(grid.lower, dtype=like.dtype, device=like.device),
+            torch.as_tensor(grid.upper, dtype=like.dtype, device=like.device))
+
+
+def _in_box(centres: torch.Tensor, radius: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor) -> torch.Tensor:
+    """(...) the ball of `radius` (...) around `centres` (..., 3) lies in the grid's box."""
+    return torch.minimum(centres - lower, upper - centres).amin(dim=-1) >= radius
+
+
+def _widening(in_box: torch.Tensor, radius: torch.Tensor, lip: float, err: float) -> torch.Tensor:
+    """How far (metres) the grid SDF can move from a ball's centre to any point within `radius`.
+
+    Everywhere, |grid(p) - grid(c)| <= L |p - c| (`SDFGrid.lipschitz`, sqrt(3) for an
+    exact grid). When the ball lies in the grid's box there is a second bound: there
+    |grid - d| <= e for the exact distance d (`grid_error`, half a cell diagonal) and d
+    is 1-Lipschitz, so |grid(p) - grid(c)| <= |p - c| + 2 e, the tighter one beyond
+    r = 2 e / (L - 1) (~6 mm on a 64^3 grid of a mug). Both plus `SLACK`.
+
+    Args:
+        in_box: (...) bool, the ball lies in the box (`_in_box`).
+        radius: (...) radius, metres (broadcast with in_box).
+        lip, err: the grid's Lipschitz constant and error bound.
+
+    Returns:
+        (...) the widening, metres.
+    """
+    lipr = radius * lip
+    return torch.where(in_box, torch.minimum(lipr, radius + 2.0 * err), lipr) + SLACK
+
+
 def culled_surface_sdf(obj, hand, points, top_k: int | None, erf: bool = True) -> Candidates:
     """The object's SDF at the hand points that can decide the ERF or the SPF's Top-K.
 
+    Three levels of bounds (`_widening`), each a cheap lookup or none at all:
+
+    1. spheres: their centres are looked up (B, C); the clusters that first hold K
+       points by |SDF| upper bound are looked up whole (pass 1: the Top-K bound T
+       and a first depth); a sphere wholly inside the object bounds the ERF from below
+       (every member is at least -(sdf(c) + w) deep) without any point lookup.
+    2. sub-spheres of the spheres that may hold a Top-K point (|SDF| lower bound <= T)
+       or a point deeper than the depth found so far: their centres are looked up, and
+       they tighten the depth bound the same way.
+    3. members of the sub-spheres that pass: each member's distance to its sub-sphere
+       centre is fixed on its link (`HandModel.subsphere_member_offset`), so each
+       member is bounded on its own, without a lookup; only the members that pass are
+       looked up (pass 2), and of those only the Top-K candidates (|SDF| <= T) and the
+       deepest points are returned.
+
     Args:
-        obj: object with `.sdf(points)` and `.sdf_grid.lipschitz`.
+        obj: object with `.sdf(points)` and `.sdf_grid` (`lipschitz`, box, spacing).
         hand: the `HandModel` the points come from.
         points: `HandPoints` with spheres (`hand.point_sets(h, spheres=True)`): surface
             (..., N, 3), spheres (..., C, 3), subspheres (..., C2, 3).
@@ -83,8 +135,8 @@ def culled_surface_sdf(obj, hand, points, top_k: int | None, erf: bool = True) -
 
     Returns:
         `Candidates` (..., W): every point that is in the Top-K or deeper than all the
-        others is among them, with the grid's value (bit for bit that of
-        `obj.sdf(surface)`); differentiable w.r.t. the surface points.
+        others is among them, with the grid's value (that of `obj.sdf(surface)` at the
+        same coordinates); differentiable w.r.t. the surface points.
     """
     surface = points.surface
     lead, n = surface.shape[:-2], surface.shape[-2]
@@ -99,16 +151,20 @@ def culled_surface_sdf(obj, hand, points, top_k: int | None, erf: bool = True) -
     buf_t = pts.transpose(0, 1)
     buf_t = buf_t if buf_t.is_contiguous() else None  # point-major (N, B, 3), as point_sets poses
     inf = float("inf")
-    lip = _lipschitz(obj)
+    lip, err = _lipschitz(obj), grid_error(obj)
     parts_v, parts_i = [], []
     with torch.no_grad():
+        lower, upper = _box(obj, pts)
         s1 = obj.sdf(cen1)  # (B, C)
-        rad1 = hand.sphere_radius.to(s1) * lip + SLACK
+        r1 = hand.sphere_radius.to(s1)
+        w1 = _widening(_in_box(cen1, r1, lower, upper), r1, lip, err)  # (B, C)
+        # Depth lower bound from spheres wholly inside: no lookup of their points.
+        depth = torch.relu(-(s1 + w1)).amax(dim=-1) if erf else None  # (B,)
         first = None
         if top_k is not None:
             k = min(int(top_k), n)
             counts = hand.sphere_counts.to(dev)
-            order = (s1.abs() + rad1).sort(dim=-1).indices  # by |SDF| upper bound
+            order = (s1.abs() + w1).sort(dim=-1).indices  # by |SDF| upper bound
             cnt = counts[order]
             take = (cnt.cumsum(dim=-1) - cnt) < k  # the clusters that first hold K points
             m1 = int(take.sum(dim=-1).max())
@@ -125,51 +181,63 @@ def culled_surface_sdf(obj, hand, points, top_k: int | None, erf: bool = True) -
         parts_v.append(v1)
         parts_i.append(idx1)
     with torch.no_grad():
+        bound = None
         if top_k is not None:
             bound = v1.abs().topk(k, dim=-1, largest=False).values[:, -1]  # (B,) >= the true K-th |SDF|
-            depth = torch.relu(-v1).amax(dim=-1) if erf else None
-        else:
-            bound, depth = None, torch.zeros(b, dtype=pts.dtype, device=dev)
-
-        def needed(s, rad, rows):
-            keep = torch.zeros(s.shape, dtype=torch.bool, device=dev)
-            if bound is not None:
-                keep |= (s.abs() - rad) <= bound[rows]
             if erf:
-                keep |= (s - rad) < -depth[rows]
+                depth = torch.maximum(depth, torch.relu(-v1).amax(dim=-1))
+
+        def needed(s: torch.Tensor, wid: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+            """Whether a ball (centre SDF s, widening wid) may hold a Top-K or a deeper point."""
+            keep = torch.zeros(torch.broadcast_shapes(s.shape, wid.shape), dtype=torch.bool, device=dev)
+            if bound is not None:
+                keep |= (s.abs() - wid) <= bound[rows]
+            if erf:
+                keep |= (s - wid) < -depth[rows]
             return keep
 
-        keep1 = needed(s1, rad1.expand(b, c1), torch.arange(b, device=dev)[:, None])
+        keep1 = needed(s1, w1, torch.arange(b, device=dev)[:, None])
         if first is not None:
             keep1 &= ~first
         rows1, cl1 = keep1.nonzero(as_tuple=True)
         kids = hand.sphere_children.to(dev)[cl1]  # (S1, W), padded with C2
         ok = kids < c2
         rows2, cl2 = rows1.unsqueeze(1).expand_as(kids)[ok], kids[ok]
-        s2 = obj.sdf(_rows(cen2.transpose(0, 1) if cen2.transpose(0, 1).is_contiguous() else None, cen2, rows2, cl2))
-        keep2 = needed(s2, hand.subsphere_radius.to(s2)[cl2] * lip + SLACK, rows2)
-        rows2, cl2 = rows2[keep2], cl2[keep2]
+        cen2_t = cen2.transpose(0, 1)
+        p2 = _rows(cen2_t if cen2_t.is_contiguous() else None, cen2, rows2, cl2)  # (S, 3)
+        s2 = obj.sdf(p2)
+        r2 = hand.subsphere_radius.to(s2)[cl2]
+        in2 = _in_box(p2, r2, lower, upper)
+        w2 = _widening(in2, r2, lip, err)
+        if erf and rows2.numel():  # sub-spheres wholly inside tighten the depth bound
+            depth = depth.scatter_reduce(0, rows2, torch.relu(-(s2 + w2)), "amax")
+        keep2 = needed(s2, w2, rows2)
+        rows2, cl2, s2, in2 = rows2[keep2], cl2[keep2], s2[keep2], in2[keep2]
         mem = hand.subsphere_members.to(dev)[cl2]  # (S2, G2), padded with N
-        pad = mem >= n
-        gidx = mem.clamp_max(n - 1)
-    # Pass 2: the points of the sub-spheres that passed, at their fixed width (padding
-    # costs a few wasted lookups, but no compaction of the big index arrays).
-    if rows2.numel():
-        rows2e = rows2.unsqueeze(1).expand_as(mem)
-        v = obj.sdf(_rows(buf_t, pts, rows2e.reshape(-1), gidx.reshape(-1))).view(mem.shape).masked_fill(pad, inf)
-        with torch.no_grad():  # keep the Top-K candidates (|SDF| <= T) and the points deeper than pass 1's
-            keep = torch.zeros(mem.shape, dtype=torch.bool, device=dev)
+        wm = _widening(in2.unsqueeze(1), hand.subsphere_member_offset.to(s2)[cl2], lip, err)
+        # Level 3: each member by its own (rigid) distance to the sub-sphere centre.
+        keepm = needed(s2.unsqueeze(1), wm, rows2.unsqueeze(1)) & (mem < n)
+        # One nonzero over the (S2, G2) mask and index arithmetic, not two boolean-mask
+        # indexings (each its own nonzero) of the big tables.
+        flat_m = keepm.view(-1).nonzero().squeeze(1)
+        rows3, idx3 = rows2.index_select(0, flat_m // mem.shape[1]), mem.view(-1).index_select(0, flat_m)  # by row
+    # Pass 2: the members that passed.
+    if rows3.numel():
+        v = obj.sdf(_rows(buf_t, pts, rows3, idx3))  # (M,)
+        with torch.no_grad():  # keep the Top-K candidates (|SDF| <= T) and the deepest points
+            keep = torch.zeros(v.shape, dtype=torch.bool, device=dev)
             if bound is not None:
-                keep |= v.abs() <= bound[rows2].unsqueeze(1)
+                keep |= v.abs() <= bound[rows3]
             if erf:
-                keep |= v < -depth[rows2].unsqueeze(1)
-            keep &= ~pad
-            rows3, idx3 = rows2e[keep], mem[keep]  # sorted by row
+                depth = depth.scatter_reduce(0, rows3, torch.relu(-v), "amax")
+                keep |= (v <= -depth[rows3]) & (v < 0)
+            sel = keep.nonzero().squeeze(1)
+            rows3, idx3 = rows3.index_select(0, sel), idx3.index_select(0, sel)
             per_row = torch.bincount(rows3, minlength=b)
             width = int(per_row.max()) if rows3.numel() else 0
             col = torch.arange(rows3.numel(), device=dev) - (per_row.cumsum(0) - per_row)[rows3]
         if width:
-            block = pts.new_full((b, width), inf).index_put((rows3, col), v[keep])
+            block = pts.new_full((b, width), inf).index_put((rows3, col), v.index_select(0, sel))
             parts_v.append(block)
             parts_i.append(torch.zeros(b, width, dtype=torch.long, device=dev).index_put_((rows3, col), idx3))
     if not parts_v:  # ERF only, and no cluster can reach inside

@@ -169,9 +169,10 @@ class HandModel:
             return centre, float(np.linalg.norm(pts - centre, axis=1).max())
 
         levels = {1: ([], [], [], []), 2: ([], [], [], [])}  # centre, radius, link, global members
-        parent, offset = [], 0
+        parent, offset, locals_ = [], 0, []
         for li, local_t in enumerate(self._surface_local_t):
             pts = local_t.T.double().cpu().numpy()
+            locals_.append(pts)
             for group in split(pts, np.arange(len(pts)), max_points):
                 for lvl, g in [(1, group)] + [(2, s) for s in split(pts, group, sub_points)]:
                     c, r = sphere(pts[g])
@@ -195,6 +196,7 @@ class HandModel:
                     .to(self.dtype).to(self.device) for li in range(len(self._links))]
 
         one, two = levels[1], levels[2]
+        all_local = np.concatenate(locals_)  # (N, 3) link-frame points, in global point order
         #: (C,) radius (metres) of each surface-point cluster's bounding sphere.
         self.sphere_radius = torch.tensor(one[1], dtype=self.dtype, device=self.device)
         #: (C, G) indices of each cluster's surface points, padded with N.
@@ -209,6 +211,14 @@ class HandModel:
         #: (C2,) radius of each sub-sphere; (C2, G2) its members, padded with N.
         self.subsphere_radius = torch.tensor(two[1], dtype=self.dtype, device=self.device)
         self.subsphere_members = members_table(two[3])
+        #: (C2, G2) distance (metres) of each member to its sub-sphere's centre (0 in
+        #: padding): both lie on one link, so it is the same in every pose, and the
+        #: culling bounds each member's SDF with it rather than with the whole radius.
+        offsets = torch.zeros(self.subsphere_members.shape, dtype=torch.float64)
+        for i, (c, g) in enumerate(zip(two[0], two[3])):
+            g = np.sort(g)
+            offsets[i, : len(g)] = torch.from_numpy(np.linalg.norm(all_local[g] - c, axis=1))
+        self.subsphere_member_offset = offsets.to(self.dtype).to(self.device)
         #: (C, S) the sub-spheres of each sphere, padded with C2.
         parent_t = torch.tensor(parent)
         width = int(torch.bincount(parent_t).max())
@@ -289,7 +299,7 @@ class HandModel:
         for name in ("joint_limits", "_chain_perm", "_link_frames", "surface_link_index", "_kp_frames",
                      "_kp_local", "keypoint_link_index", "keypoint_pair_mask", "_palm_frame", "_palm_local",
                      "lower", "upper", "sphere_radius", "surface_sphere_index", "sphere_counts", "sphere_members",
-                     "subsphere_radius", "subsphere_members", "sphere_children"):
+                     "subsphere_radius", "subsphere_members", "subsphere_member_offset", "sphere_children"):
             setattr(self, name, getattr(self, name).to(self.device))
         for name in ("_surface_local_t", "_normal_local_t", "_surface_local_h", "_normal_local_h",
                      "_sphere_local_h", "_subsphere_local_h"):

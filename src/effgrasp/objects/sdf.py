@@ -251,15 +251,17 @@ class SDFGrid:
         self._on(torch.device(device), dtype)
         return self
 
-    def _on(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(1, 1, D, H, W) volume, the box's (3,) lower and upper corners and the (3,)
-        factor 2 / (upper - lower), on ``device`` in ``dtype``."""
+    def _on(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+        """(1, 1, D, H, W) volume, the box's (3,) lower and upper corners, the (3,)
+        factor 2 / (upper - lower) and (3,) offset -1 - lower * factor (p * factor +
+        offset is p in grid_sample's [-1, 1] coordinates), on ``device`` in ``dtype``."""
         key = (device, dtype)
         if key not in self._copies:
             volume = self.values.to(device=device, dtype=dtype)[None, None]  # (1, 1, D, H, W)
             lower = torch.as_tensor(self.lower, device=device, dtype=dtype)
             upper = torch.as_tensor(self.upper, device=device, dtype=dtype)
-            self._copies[key] = (volume, lower, upper, 2.0 / (upper - lower))
+            factor = 2.0 / (upper - lower)
+            self._copies[key] = (volume, lower, upper, factor, -1.0 - lower * factor)
         return self._copies[key]
 
     @property
@@ -297,25 +299,27 @@ class SDFGrid:
             respect to ``points``.
         """
         check_points(points)
-        volume, lower, upper, factor = self._on(points.device, points.dtype)
+        volume, lower, upper, factor, offset = self._on(points.device, points.dtype)
         flat = points.reshape(-1, 3)
         if flat.shape[0] == 0:
             return points.new_zeros(points.shape[:-1])
-        clamped = torch.clamp(flat, lower, upper)
-        to_box = torch.linalg.vector_norm(flat - clamped, dim=-1)  # 0 inside the box
-        # align_corners=True: -1 and +1 are the centres of the first and last nodes. The
-        # float ops (and so every rounding) are the same as ever: the energies' culled
-        # lookups reproduce whole-hand lookups bit for bit (the SPF's Top-K can flip on
-        # a 1e-9 m change, and a flip moves the SPF by up to the cloud's spacing / K).
-        unit = clamped - lower
-        if not unit.requires_grad:
-            unit = unit.mul_(factor).sub_(1.0)
-        else:
-            unit = unit * factor - 1.0
-        inside = F.grid_sample(
+        # align_corners=True: -1 and +1 are the centres of the first and last nodes, and
+        # padding_mode="border" clips the coordinates to them, i.e. reads the value at
+        # the box point nearest to p (clamp(p)) with a zero gradient along clipped axes,
+        # so no clamp of its own is needed. One fused p * factor + offset per point:
+        # measured on the 2-core CPU, the former clamp, subtract, scale and norm cost as
+        # much as the grid_sample itself (~50 ns per point).
+        unit = torch.addcmul(offset, flat, factor)
+        value = F.grid_sample(
             volume, unit.view(1, -1, 1, 1, 3), mode="bilinear", padding_mode="border", align_corners=True
         ).view(-1)
-        return (inside + to_box).view(points.shape[:-1])
+        # The distance to the box only for queries with a point outside it (two cheap
+        # reductions decide; the energies' hand points near the object never are).
+        # On accelerators the norm is cheaper than the host sync of the test.
+        lo, hi = flat.detach().aminmax(dim=0)
+        if flat.device.type != "cpu" or bool(((lo < lower) | (hi > upper)).any()):
+            value = value + torch.linalg.vector_norm(flat - torch.clamp(flat, lower, upper), dim=-1)
+        return value.view(points.shape[:-1])
 
     def __repr__(self) -> str:
         lower, upper = self.lower.round(4).tolist(), self.upper.round(4).tolist()
