@@ -16,6 +16,7 @@ task_name: sample
 ckpt_path: checkpoints/synthetic_small.ckpt
 object: null             # a mesh file (.obj/.stl/.ply/.glb) in metres x object_scale
 object_scale: 1.0
+objects_file: null       # several meshes in one run: a JSON list of {"name", "mesh_path", "scale"}
 size_check: warn         # an object whose largest extent is outside 1-50 cm: warn | error | off
 object_points: null      # object points the network sees (null: as many as it was trained on)
 split: test              # with data=...: the split whose objects are sampled

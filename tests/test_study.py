@@ -101,3 +101,27 @@ def test_missing_checkpoint_and_unknown_cell_are_named(tmp_path) -> None:
         run_study("main", opts, tmp_path / "l", tmp_path / "r", progress=False)
     with pytest.raises(ConfigError, match="no cell named nope"):
         run_study("main", opts, tmp_path / "l", tmp_path / "r", only=["nope"], progress=False)
+
+
+def test_real_objects_are_hand_sized_and_sample_from_an_objects_file(tmp_path) -> None:
+    import trimesh
+
+    from effgrasp.cli.sample import sample
+    from effgrasp.study.objects import real_objects, write_objects_file
+
+    entries = real_objects()
+    assert len(entries) == 25 and len({e["name"] for e in entries}) == 25
+    for e in entries[:6]:
+        extent = trimesh.load(e["mesh_path"], force="mesh").extents.max() * e["scale"]
+        assert 0.03 < extent < 0.25, (e["name"], extent)
+    listing = write_objects_file(tmp_path / "objects.json", n_random=1)
+    cfg = runner._compose([f"objects_file={listing}", "max_objects=2", "n=2", "nfe=2", "guidance=none",
+                           f"out={tmp_path / 'g.pt'}"])
+    summary = sample(cfg)
+    assert summary["objects"] == 2 and summary["n"] == 4
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"name": "x"}]')
+    from effgrasp.cli.errors import USER_ERRORS
+
+    with pytest.raises(USER_ERRORS, match=r"entry 0 needs 'name' and 'mesh_path'"):
+        sample(runner._compose([f"objects_file={bad}", "n=2", "nfe=2", "guidance=none", f"out={tmp_path / 'h.pt'}"]))

@@ -23,10 +23,36 @@ __all__ = ["main", "sample"]
 register_resolvers()
 
 
+def _objects_file(path: Path) -> list[dict]:
+    """Entries of an `objects_file`: a JSON list of {"name", "mesh_path", "scale"}."""
+    if not path.is_file():
+        raise UserError(f"objects_file={path}: no such file")
+    try:
+        entries = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"objects_file={path}: not JSON ({exc})") from exc
+    if not isinstance(entries, list) or not entries:
+        raise InputError(f"objects_file={path}: expected a non-empty JSON list of objects")
+    for i, e in enumerate(entries):
+        if not isinstance(e, dict) or not {"name", "mesh_path"} <= set(e):
+            raise InputError(f"objects_file={path}: entry {i} needs 'name' and 'mesh_path' (and 'scale')")
+        scale = e.get("scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < float(scale) < float("inf"):
+            raise InputError(f"objects_file={path}: entry {i} ({e['name']}): scale must be a number > 0, got {scale!r}")
+        if not Path(e["mesh_path"]).expanduser().is_file():
+            raise UserError(f"objects_file={path}: entry {i} ({e['name']}): no mesh file {e['mesh_path']}")
+    return [{"name": str(e["name"]), "mesh_path": str(Path(e["mesh_path"]).expanduser().resolve()),
+             "scale": float(e.get("scale", 1.0))} for e in entries]
+
+
 def _objects(cfg: DictConfig) -> tuple[list[dict], object]:
     """Object entries to sample for, and the DataModule (or None)."""
-    if cfg.object is not None and cfg.get("data") is not None:
-        raise UserError("give either object=MESH or data=DATASET, not both")
+    given = [k for k in ("object", "objects_file", "data") if cfg.get(k) is not None]
+    if len(given) > 1:
+        raise UserError(f"give one of object=MESH, objects_file=LIST.json or data=DATASET, not {' and '.join(given)}")
+    if cfg.get("objects_file") is not None:
+        entries = _objects_file(Path(str(cfg.objects_file)).expanduser())
+        return entries[: cfg.max_objects] if cfg.max_objects else entries, None
     if cfg.object is not None:
         path = Path(str(cfg.object)).expanduser()
         if not path.is_file():
@@ -36,7 +62,8 @@ def _objects(cfg: DictConfig) -> tuple[list[dict], object]:
             raise ConfigError(f"object_scale must be a finite number > 0 (metres per mesh unit), got {scale!r}")
         return [{"name": path.stem, "mesh_path": str(path.resolve()), "scale": float(scale)}], None
     if cfg.get("data") is None:
-        raise UserError("nothing to sample for: give object=MESH (and object_scale=S) or data=DATASET split=test")
+        raise UserError("nothing to sample for: give object=MESH (and object_scale=S), objects_file=LIST.json "
+                        "or data=DATASET split=test")
     dm = hydra.utils.instantiate(cfg.data)
     dm.check_files()
     entries = [dict(name=o.name, mesh_path=o.mesh_path, scale=o.scale, **({"recipe": o.recipe} if o.recipe else {}))

@@ -11,6 +11,8 @@ Studies (paper section in brackets):
 - `nfe` (Fig. 5): flow + EFF and DDPM + gradient guidance at NFE 5, 10, 20, 50, 100.
 - `ablation` (Table 3): lines a-f of the energy terms under EFF guidance.
 - `sensitivity` (appendix): s, tau, each weight, and K, sigma_local (ours).
+- `generalisation` (cross-dataset table): the shipped models on real meshes of
+  pybullet_data no training shape resembles (`effgrasp.study.objects`).
 """
 
 from __future__ import annotations
@@ -89,6 +91,8 @@ class StudyOptions:
         workers: simulation processes (None: all cores).
         flow_ckpt, ddpm_ckpt: the two checkpoints.
         n_surface_points: hand points of the energies.
+        real_objects_file: where the generalisation study's list of real meshes is
+            written (`effgrasp.study.objects`).
     """
 
     split: str = "test"
@@ -101,11 +105,13 @@ class StudyOptions:
     flow_ckpt: str = "checkpoints/synthetic_small.ckpt"
     ddpm_ckpt: str = "checkpoints/synthetic_small_ddpm.ckpt"
     n_surface_points: int = 2048
+    real_objects_file: str = "logs/studies/real_objects.json"
 
     def settings(self) -> dict:
         """What decides a cell's result (workers does not)."""
         d = asdict(self)
         d.pop("workers")
+        d.pop("real_objects_file")  # a location; the list's content is fixed by the code
         return d
 
 
@@ -120,6 +126,8 @@ class Cell:
         model: "flow" or "ddpm" (which checkpoint).
         overrides: `effgrasp-sample` overrides on top of the study options.
         params: what the cell varies, for tables and figures (e.g. {"nfe": 20}).
+        objects: "split" (the study's dataset split) or "real" (the real meshes of
+            `effgrasp.study.objects`, every one of them, `grasps` each).
     """
 
     study: str
@@ -128,22 +136,25 @@ class Cell:
     model: str
     overrides: tuple[str, ...]
     params: dict = field(default_factory=dict)
+    objects: str = "split"
 
     def key(self, options: StudyOptions) -> str:
         """A short hash of everything that decides the result, the checkpoint's content
         included (a retrained model makes new cells): the cell's directory suffix."""
         ckpt = options.flow_ckpt if self.model == "flow" else options.ddpm_ckpt
         blob = json.dumps({"overrides": self.overrides, "model": self.model, "weights": file_digest(ckpt),
-                           **options.settings()}, sort_keys=True)
+                           **options.settings(), **({"objects": "real"} if self.objects == "real" else {})},
+                          sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:8]
 
     def sample_overrides(self, options: StudyOptions) -> list[str]:
         """The full override list of `effgrasp-sample` for this cell (before `out=`)."""
         ckpt = options.flow_ckpt if self.model == "flow" else options.ddpm_ckpt
+        where = [f"objects_file={options.real_objects_file}"] if self.objects == "real" else \
+            ["data=synthetic", f"split={options.split}", f"max_objects={options.objects}"]
         base = [
-            "data=synthetic", f"split={options.split}", f"max_objects={options.objects}", f"n={options.grasps}",
-            f"nfe={options.nfe}", f"seed={options.seed}", f"ckpt_path={ckpt}", "evaluate=true",
-            f"eval_engine={options.engine}", f"n_surface_points={options.n_surface_points}",
+            *where, f"n={options.grasps}", f"nfe={options.nfe}", f"seed={options.seed}", f"ckpt_path={ckpt}",
+            "evaluate=true", f"eval_engine={options.engine}", f"n_surface_points={options.n_surface_points}",
         ]
         if options.workers is not None:
             base.append(f"eval_workers={options.workers}")
@@ -183,7 +194,15 @@ def _sensitivity() -> list[Cell]:
     return out
 
 
-STUDIES = {"main": _main, "nfe": _nfe, "ablation": _ablation, "sensitivity": _sensitivity}
+def _generalisation() -> list[Cell]:
+    """The shipped models on real meshes (`effgrasp.study.objects`), vanilla and guided."""
+    return [Cell("generalisation", f"real_{name}", f"{label}, real meshes", model, overrides, {"row": name},
+                 objects="real")
+            for name, label, model, overrides in MAIN_ROWS if name != "flow_grad"]
+
+
+STUDIES = {"main": _main, "nfe": _nfe, "ablation": _ablation, "sensitivity": _sensitivity,
+           "generalisation": _generalisation}
 
 
 def cells_of(study: str) -> list[Cell]:

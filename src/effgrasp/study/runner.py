@@ -172,6 +172,10 @@ def run_study(study: str, options: StudyOptions, logs: Path, results: Path, only
             raise FileNotFoundError(f"{study}: the {model} checkpoint {ckpt} does not exist (cells "
                                     f"{', '.join(c.name for c in todo if c.model == model)}); "
                                     f"train it (README) or pass --{model}-ckpt")
+    if any(c.objects == "real" for c in todo):
+        from .objects import write_objects_file
+
+        write_objects_file(options.real_objects_file)
     for cell in tqdm(todo, desc=study, unit="cell", disable=not progress):
         directory = cell_dir(logs, cell, options)
         record = _run_cell(cell, options, directory)
