@@ -51,6 +51,8 @@ class SyntheticDataModule(GraspDataModule):
         root: the dataset folder (default: the shipped `data/synthetic`).
         cache_dir: where the point clouds are built (default `$EFFGRASP_CACHE` or
             `~/.cache/effgrasp`).
+        families: keep only objects of these shape families (None: all).
+        exclude_families: drop objects of these families (held-out-family studies).
         **kwargs: see `GraspDataModule` (bounds default to "hand", validation to "val").
     """
 
@@ -60,10 +62,12 @@ class SyntheticDataModule(GraspDataModule):
     default_bounds = "hand"
 
     def __init__(self, root: str | Path | None = None, cache_dir: str | Path | None = None, val_split: str = "val",
-                 **kwargs) -> None:
+                 families: list[str] | None = None, exclude_families: list[str] | None = None, **kwargs) -> None:
         super().__init__(root=root if root is not None else default_root(), val_split=val_split, **kwargs)
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
         self._recipes: dict[str, dict] | None = None
+        self.families = list(families) if families is not None else None
+        self.exclude_families = list(exclude_families or [])
 
     def grasp_relpath(self) -> str:
         from effgrasp.synth.build import GRASP_FILE
@@ -91,7 +95,25 @@ class SyntheticDataModule(GraspDataModule):
         return path
 
     def split_objects(self) -> dict[str, list[str]]:
-        return read_split_json(self.root / "grasp.json")
+        """The splits' objects, restricted to `families` and without `exclude_families`
+        (generalisation to held-out shape families: train without them, test on them).
+
+        Raises:
+            ConfigError: a family name the dataset does not have.
+        """
+        splits = read_split_json(self.root / "grasp.json")
+        if self.families is None and not self.exclude_families:
+            return splits
+        from effgrasp.errors import ConfigError
+
+        recipes = self.recipes()
+        known = sorted({r["family"] for r in recipes.values()})
+        for name in (self.families or []) + self.exclude_families:
+            if name not in known:
+                raise ConfigError(f"data.families / data.exclude_families: unknown family {name!r}; "
+                                  f"{self.root} has {', '.join(known)}")
+        keep = set(self.families if self.families is not None else known) - set(self.exclude_families)
+        return {k: [n for n in v if recipes[n]["family"] in keep] for k, v in splits.items()}
 
     def mesh_path(self, name: str) -> None:
         return None

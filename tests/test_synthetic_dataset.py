@@ -53,3 +53,24 @@ def test_splits_are_disjoint_by_object_and_the_module_loads(manifest: dict) -> N
     assert (batch["state"][:, 9:].abs() <= 1 + 1e-5).all(), "joints within the hand's limits"
     families = {dm.object_recipe(n)["family"] for n in train}
     assert len(families) >= 5
+
+
+def test_family_filters_hold_families_out() -> None:
+    from data_modules.synthetic import SyntheticDataModule
+    from effgrasp.errors import ConfigError
+
+    held = ["mug", "torus"]
+    train = SyntheticDataModule(num_points=64, exclude_families=held)
+    train.setup()
+    recipes = train.recipes()
+    seen = {recipes[n]["family"] for split in train.splits.values() for n in split}
+    assert seen and not seen & set(held)
+    test = SyntheticDataModule(num_points=64, families=held)
+    test.setup()
+    assert {recipes[o.name]["family"] for o in test.objects("test")} == set(held)
+    everything = SyntheticDataModule(num_points=64)
+    everything.setup()
+    assert len(test.datasets["train"]) + len(train.datasets["train"]) == len(everything.datasets["train"])
+    with pytest.raises(ConfigError, match="unknown family 'mugs'"):
+        SyntheticDataModule(num_points=64, families=["mugs"]).setup()
+

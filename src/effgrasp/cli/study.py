@@ -37,6 +37,8 @@ def _parser() -> OneLineArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="simulation processes (default: all cores)")
     p.add_argument("--flow-ckpt", default=d.flow_ckpt)
     p.add_argument("--ddpm-ckpt", default=d.ddpm_ckpt)
+    p.add_argument("--heldout-ckpt", default=d.heldout_ckpt,
+                   help="flow model trained without the held-out families (experiment=synthetic_small_heldout)")
     p.add_argument("--only", default=None, help="comma-separated cell names to run")
     p.add_argument("--logs", default="logs/studies", help="where the cells' files go (default logs/studies)")
     p.add_argument("--results", default="docs/results", help="tables and figures (default docs/results)")
@@ -76,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         options = StudyOptions(split=args.split, objects=args.objects, grasps=args.grasps, nfe=args.nfe,
                                seed=args.seed, engine=args.engine, workers=args.workers, flow_ckpt=args.flow_ckpt,
-                               ddpm_ckpt=args.ddpm_ckpt)
+                               ddpm_ckpt=args.ddpm_ckpt, heldout_ckpt=args.heldout_ckpt)
         only = [c.strip() for c in args.only.split(",")] if args.only else None
         run_study(args.study, options, Path(args.logs), Path(args.results), only=only, dry_run=args.dry_run)
         if not args.dry_run:

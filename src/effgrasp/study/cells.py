@@ -38,6 +38,9 @@ MAIN_ROWS = (
 
 NFES = (5, 10, 20, 50, 100)
 
+#: The families experiment synthetic_small_heldout trains without (the non-convex ones).
+HELDOUT_FAMILIES = ("mug", "torus", "l_shape")
+
 #: Paper Table 3: (line, label, energy config).
 ABLATION_LINES = (
     ("a", "(a) none (vanilla FM)", None),
@@ -106,6 +109,11 @@ class StudyOptions:
     ddpm_ckpt: str = "checkpoints/synthetic_small_ddpm.ckpt"
     n_surface_points: int = 2048
     real_objects_file: str = "logs/studies/real_objects.json"
+    heldout_ckpt: str = "checkpoints/synthetic_small_heldout.ckpt"
+
+    def checkpoint(self, model: str) -> str:
+        """The checkpoint of a cell's model ("flow", "ddpm" or "heldout")."""
+        return {"flow": self.flow_ckpt, "ddpm": self.ddpm_ckpt, "heldout": self.heldout_ckpt}[model]
 
     def settings(self) -> dict:
         """What decides a cell's result (workers does not)."""
@@ -123,10 +131,12 @@ class Cell:
         study: the study's name.
         name: the cell's name within the study (a file name).
         label: how tables print it.
-        model: "flow" or "ddpm" (which checkpoint).
+        model: "flow", "ddpm" or "heldout" (which checkpoint; "heldout" is the flow model
+            trained without the held-out families, experiment synthetic_small_heldout).
         overrides: `effgrasp-sample` overrides on top of the study options.
         params: what the cell varies, for tables and figures (e.g. {"nfe": 20}).
-        objects: "split" (the study's dataset split) or "real" (the real meshes of
+        objects: "split" (the study's dataset split), "heldout" (that split's objects of
+            the held-out families `HELDOUT_FAMILIES`) or "real" (the real meshes of
             `effgrasp.study.objects`, every one of them, `grasps` each).
     """
 
@@ -141,17 +151,21 @@ class Cell:
     def key(self, options: StudyOptions) -> str:
         """A short hash of everything that decides the result, the checkpoint's content
         included (a retrained model makes new cells): the cell's directory suffix."""
-        ckpt = options.flow_ckpt if self.model == "flow" else options.ddpm_ckpt
+        ckpt = options.checkpoint(self.model)
         blob = json.dumps({"overrides": self.overrides, "model": self.model, "weights": file_digest(ckpt),
-                           **options.settings(), **({"objects": "real"} if self.objects == "real" else {})},
+                           **options.settings(), **({"objects": self.objects} if self.objects != "split" else {})},
                           sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:8]
 
     def sample_overrides(self, options: StudyOptions) -> list[str]:
         """The full override list of `effgrasp-sample` for this cell (before `out=`)."""
-        ckpt = options.flow_ckpt if self.model == "flow" else options.ddpm_ckpt
-        where = [f"objects_file={options.real_objects_file}"] if self.objects == "real" else \
-            ["data=synthetic", f"split={options.split}", f"max_objects={options.objects}"]
+        ckpt = options.checkpoint(self.model)
+        if self.objects == "real":
+            where = [f"objects_file={options.real_objects_file}"]
+        else:
+            where = ["data=synthetic", f"split={options.split}", f"max_objects={options.objects}"]
+            if self.objects == "heldout":
+                where.append(f"data.families=[{','.join(HELDOUT_FAMILIES)}]")
         base = [
             *where, f"n={options.grasps}", f"nfe={options.nfe}", f"seed={options.seed}", f"ckpt_path={ckpt}",
             "evaluate=true", f"eval_engine={options.engine}", f"n_surface_points={options.n_surface_points}",
@@ -196,9 +210,17 @@ def _sensitivity() -> list[Cell]:
 
 def _generalisation() -> list[Cell]:
     """The shipped models on real meshes (`effgrasp.study.objects`), vanilla and guided."""
-    return [Cell("generalisation", f"real_{name}", f"{label}, real meshes", model, overrides, {"row": name},
-                 objects="real")
-            for name, label, model, overrides in MAIN_ROWS if name != "flow_grad"]
+    rows = [(n, lab, m, o) for n, lab, m, o in MAIN_ROWS if n != "flow_grad"]
+    real = [Cell("generalisation", f"real_{name}", f"{label}, real meshes", model, overrides,
+                 {"row": name, "objects": "real"}, objects="real") for name, label, model, overrides in rows]
+    held = []
+    for name, label, guidance in (("flow", "vanilla", ("guidance=none",)),
+                                  ("flow_eff", "EFF", ("guidance=eff", "energy=eff"))):
+        held.append(Cell("generalisation", f"heldout_seen_{name}", f"trained on all families, {label}", "flow",
+                         guidance, {"row": name, "objects": "heldout", "trained": "all"}, objects="heldout"))
+        held.append(Cell("generalisation", f"heldout_unseen_{name}", f"trained without them, {label}", "heldout",
+                         guidance, {"row": name, "objects": "heldout", "trained": "without"}, objects="heldout"))
+    return real + held
 
 
 STUDIES = {"main": _main, "nfe": _nfe, "ablation": _ablation, "sensitivity": _sensitivity,

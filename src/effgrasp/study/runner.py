@@ -167,7 +167,7 @@ def run_study(study: str, options: StudyOptions, logs: Path, results: Path, only
             print(f"  {cell.name}: effgrasp-sample {' '.join(cell.sample_overrides(options))}")
         return load_records(logs, study, options)
     for model in sorted({c.model for c in todo}):
-        ckpt = Path(options.flow_ckpt if model == "flow" else options.ddpm_ckpt)
+        ckpt = Path(options.checkpoint(model))
         if not ckpt.is_file():
             raise FileNotFoundError(f"{study}: the {model} checkpoint {ckpt} does not exist (cells "
                                     f"{', '.join(c.name for c in todo if c.model == model)}); "
