@@ -42,3 +42,23 @@ def test_bad_arguments(tmp_path, hand: ShadowHand) -> None:
         write_trajectory_recording(tmp_path / "x.rrd", make_shape("box", 0), hand, hand.rest_state(2)[None], mode="video")
     with pytest.raises(ValueError, match="trajectory"):
         write_trajectory_recording(tmp_path / "x.rrd", make_shape("box", 0), hand, hand.rest_state(2))
+
+
+def test_training_curves_read_tensorboard_and_plot(tmp_path) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    from effgrasp.viz.curves import plot_runs, read_scalars
+
+    run = tmp_path / "run" / "tensorboard"
+    writer = SummaryWriter(str(run))
+    for step, value in ((10, 3.0), (20, 2.0), (30, 1.5)):
+        writer.add_scalar("train/loss_epoch", value, step)
+    writer.add_scalar("val/loss", 2.5, 20)
+    writer.close()
+    series = read_scalars(tmp_path / "run", ("train/loss_epoch", "val/loss", "val/guided/suc6"))
+    assert series["train/loss_epoch"] == [(10, 3.0), (20, 2.0), (30, 1.5)] and series["val/loss"] == [(20, 2.5)]
+    assert series["val/guided/suc6"] == []
+    png = plot_runs([("a", tmp_path / "run"), ("b", tmp_path / "run")], tmp_path / "c.png")
+    assert png.stat().st_size > 1000
+    with pytest.raises(FileNotFoundError, match="no TensorBoard event file"):
+        read_scalars(tmp_path / "empty", ("val/loss",))
