@@ -189,12 +189,14 @@ def _realistic_states(hand: ShadowHand, obj: ObjectModel, n_grasps: int = 24, n_
     return torch.cat([near, far])
 
 
+@pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("variant", ["eff", "original"])
-def test_energies_equal_the_previous_implementation(hand2048: ShadowHand, mug: ObjectModel, variant: str) -> None:
+def test_energies_equal_the_previous_implementation(hand2048: ShadowHand, mug: ObjectModel, variant: str,
+                                                    fused: bool) -> None:
     from energy_reference import reference_energy
 
     h = torch.cat([_realistic_states(hand2048, mug), _random_grasps(hand2048, (64,), seed=7)])
-    energy = PhysicsEnergy(variant=variant)
+    energy = PhysicsEnergy(variant=variant, fused=fused)
     with torch.no_grad():
         new, old = energy(hand2048, mug, h), reference_energy(energy, hand2048, mug, h)
     assert (old.erf > 0).float().mean() > 0.2, "the states should include penetrating grasps"
@@ -205,9 +207,10 @@ def test_energies_equal_the_previous_implementation(hand2048: ShadowHand, mug: O
     # interpolation up to float32 rounding (~4e-8 m), far inside the 0.1 mm budget.
 
 
+@pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("states", ["random", "near"])
 def test_paper_energy_within_a_tenth_of_a_millimetre_on_the_benchmark_states(
-        hand2048: ShadowHand, mug: ObjectModel, states: str) -> None:
+        hand2048: ShadowHand, mug: ObjectModel, states: str, fused: bool) -> None:
     """Issue 12 item 2: ERF and SPF within 0.1 mm of the previous implementation on the
     energy benchmark's state sets (fewer grasps), SRF unchanged."""
     from energy_reference import reference_energy
@@ -216,7 +219,8 @@ def test_paper_energy_within_a_tenth_of_a_millimetre_on_the_benchmark_states(
 
     h = (random_states(hand2048, 256, seed=3).reshape(4, 64, -1) if states == "random"
          else near_states(hand2048, mug, 4, 64, seed=3))
-    energy = PhysicsEnergy()
+    energy = PhysicsEnergy(fused=fused)
+    assert energy._use_kernel(mug, h) == fused  # the fused kernel serves these no-grad CPU calls
     with torch.no_grad():
         new, old = energy(hand2048, mug, h), reference_energy(energy, hand2048, mug, h)
     for name in ("erf", "spf"):
@@ -225,13 +229,15 @@ def test_paper_energy_within_a_tenth_of_a_millimetre_on_the_benchmark_states(
     assert torch.equal(new.srf, old.srf)
 
 
-def test_culling_switches_and_the_erf_only_ablation_match(hand2048: ShadowHand, mug: ObjectModel) -> None:
+@pytest.mark.parametrize("fused", [True, False])
+def test_culling_switches_and_the_erf_only_ablation_match(hand2048: ShadowHand, mug: ObjectModel,
+                                                          fused: bool) -> None:
     from energy_reference import reference_energy
 
     h = _realistic_states(hand2048, mug, n_grasps=8, n_proposals=8, n_far=8, seed=3)
     for kwargs in ({"use_spf": False}, {"use_erf": False}, {"use_erf": False, "use_spf": False}, {"top_k": 1},
                    {"top_k": 5000}):
-        energy = PhysicsEnergy(**kwargs)
+        energy = PhysicsEnergy(fused=fused, **kwargs)
         with torch.no_grad():
             new, old = energy(hand2048, mug, h), reference_energy(energy, hand2048, mug, h)
         for name in ("erf", "spf", "total"):
@@ -294,3 +300,22 @@ def test_every_surface_point_lies_in_its_spheres(hand2048: ShadowHand) -> None:
         assert float(d[:, ok].max()) < 1e-6
         assert torch.equal(torch.sort(members[ok]).values, torch.arange(n)), "each point in exactly one sphere"
     assert torch.equal(hand2048.surface_sphere_index[hand2048.sphere_members[0, :3]], torch.zeros(3, dtype=torch.long))
+
+
+def test_fused_kernel_only_serves_gradient_free_cpu_calls(hand2048: ShadowHand, mug: ObjectModel) -> None:
+    """Autograd callers (gradient guidance) keep the differentiable torch path, and a
+    patched object SDF is honoured (the kernel reads the grid directly)."""
+    from effgrasp.energy import kernels
+
+    assert kernels.available()
+    energy = PhysicsEnergy()
+    h = _random_grasps(hand2048, (4,), seed=1).requires_grad_(True)
+    assert not energy._use_kernel(mug, h)
+    energy(hand2048, mug, h).total.sum().backward()
+    assert h.grad is not None and torch.isfinite(h.grad).all()
+    with torch.no_grad():
+        assert energy._use_kernel(mug, h)
+    assert not PhysicsEnergy(variant="original")._use_kernel(mug, h.detach())
+    patched = ObjectModel(mug.mesh, "patched", n_points=256)
+    patched.sdf = lambda p: torch.zeros(p.shape[:-1])
+    assert not energy._use_kernel(patched, h.detach())

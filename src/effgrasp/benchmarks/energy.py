@@ -58,8 +58,9 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
 
     Returns:
         JSON-serialisable dict: per state set (`random`, `near`) the medians
-        `kinematics_ms`, `{eff,original}_call_ms`, `{eff,original}_over_kinematics`,
-        `original_over_eff`, and `{eff,original}_states_per_s`.
+        `kinematics_ms`, `{eff,eff_torch,original}_call_ms`, `..._over_kinematics`,
+        `original_over_eff`, and `..._states_per_s` (`eff`: the fused kernel where it
+        runs, `eff_torch`: the culled torch path).
     """
     hand = ShadowHand(device=device, n_surface_points=n_surface_points)
     obj = make_object("mug", seed=0).to(device)
@@ -70,7 +71,10 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
     out = {"n_grasps": n_grasps, "n_proposals": n_proposals, "n_surface_points": hand.n_surface_points,
            "n_object_points": int(obj.points.shape[0]), "device": device, "repeats": repeats,
            "torch_threads": torch.get_num_threads()}
-    energies = {v: PhysicsEnergy(variant=v) for v in ("eff", "original")}
+    # eff: what guidance calls (no autograd: the fused kernel on CPUs); eff_torch: the
+    # culled torch path that autograd callers take, for comparison.
+    energies = {"eff": PhysicsEnergy(), "eff_torch": PhysicsEnergy(fused=False),
+                "original": PhysicsEnergy(variant="original")}
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     with torch.no_grad():
         for name, h in sets.items():

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from ..errors import ConfigError
-from . import terms
+from . import kernels, terms
 from .cull import SLACK, culled_surface_sdf, grid_error, points_below
 
 __all__ = ["EnergyTerms", "PhysicsEnergy", "VARIANTS"]
@@ -82,6 +82,10 @@ class PhysicsEnergy:
             at those points: a point that far outside "penetrates" only when its nearest
             cloud point's normal misdescribes the surface there (measured on the mug,
             r = 0.02: 11% of random states lose up to 4.3 mm).
+        fused: gradient-free CPU calls of the paper forms (energy-field guidance) use
+            the compiled one-pass kernel `effgrasp.energy.kernels` (same terms within
+            float rounding; SPF within 0.1 mm where a Top-K near-tie flips) instead of
+            the culled torch lookups. False: always the torch path.
 
     Raises:
         ConfigError: unknown variant, a negative or non-finite weight, non-positive
@@ -102,6 +106,7 @@ class PhysicsEnergy:
         top_k: int = 20,
         spf_threshold: float = 0.02,
         original_reach: float | None = None,
+        fused: bool = True,
     ) -> None:
         if variant not in VARIANTS:
             raise ConfigError(f"energy variant must be one of {VARIANTS}, got {variant!r}")
@@ -123,6 +128,7 @@ class PhysicsEnergy:
         self.top_k = int(top_k)
         self.spf_threshold = float(spf_threshold)
         self.original_reach = None if original_reach is None else float(original_reach)
+        self.fused = bool(fused)
 
     def __repr__(self) -> str:
         on = [n for n, u in (("erf", self.use_erf), ("spf", self.use_spf), ("srf", self.use_srf)) if u]
@@ -135,7 +141,7 @@ class PhysicsEnergy:
             "variant": self.variant, "w_erf": self.w_erf, "w_spf": self.w_spf, "w_srf": self.w_srf,
             "use_erf": self.use_erf, "use_spf": self.use_spf, "use_srf": self.use_srf,
             "tau_self": self.tau_self, "top_k": self.top_k, "spf_threshold": self.spf_threshold,
-            "original_reach": self.original_reach,
+            "original_reach": self.original_reach, "fused": self.fused,
         }
 
     def _original_reach(self, hand, obj) -> float | None:
@@ -179,12 +185,45 @@ class PhysicsEnergy:
         shape = zero.shape
         return (erf.reshape(shape) if self.use_erf else zero), (spf.reshape(shape) if self.use_spf else zero)
 
+    def _use_kernel(self, obj, h: torch.Tensor) -> bool:
+        """The fused kernel serves gradient-free CPU calls of the paper forms on a grid SDF
+        (the guidance's); autograd callers and other objects take the torch path."""
+        if not self.fused or self.variant != "eff" or not (self.use_erf or self.use_spf):
+            return False
+        if h.device.type != "cpu" or (torch.is_grad_enabled() and h.requires_grad):
+            return False
+        from ..objects import ObjectModel
+
+        return isinstance(obj, ObjectModel) and "sdf" not in vars(obj) and kernels.available()
+
+    def _fused(self, hand, obj, h: torch.Tensor) -> EnergyTerms:
+        """`__call__` through `kernels.sdf_extremes`: the same terms, one pass over the grid."""
+        with torch.no_grad():
+            pts = hand.point_sets(h)
+            zero = torch.zeros(pts.palm.shape[:-1], dtype=pts.palm.dtype, device=pts.palm.device)
+            depth, idx = kernels.sdf_extremes(pts.surface, obj.sdf_grid, self.top_k if self.use_spf else None)
+            erf = depth.to(zero.dtype) if self.use_erf else zero
+            spf = srf = zero
+            if self.use_spf:
+                obj_points = obj.points.to(pts.surface.device, pts.surface.dtype)
+                tips = pts.keypoints[..., [i for i, k in enumerate(hand.keypoint_specs) if k.kind == "tip"], :]
+                centre = torch.cat([tips, pts.palm.unsqueeze(-2)], dim=-2).mean(dim=-2)
+                chosen = torch.gather(pts.surface, -2, idx.unsqueeze(-1).expand(*idx.shape, 3))
+                nn_dist, _ = terms.nearest_point_distance(chosen, obj_points)
+                spf = (centre - obj_points.mean(dim=0)).norm(dim=-1) + nn_dist.mean(dim=-1)
+            if self.use_srf:
+                srf = terms.srf_eff(pts.keypoints, hand.keypoint_pair_mask, self.tau_self)
+            total = self.w_erf * erf + self.w_spf * spf + self.w_srf * srf
+            return EnergyTerms(total=total, erf=erf, spf=spf, srf=srf)
+
     def __call__(self, hand, obj, h: torch.Tensor) -> EnergyTerms:
         """Energies of states `h (..., D)` on object `obj`.
 
         Returns:
             EnergyTerms, each field shaped `h.shape[:-1]`.
         """
+        if self._use_kernel(obj, h):
+            return self._fused(hand, obj, h)
         cull = (self.use_erf or self.use_spf) and _can_cull(hand, obj) and (
             self.variant == "eff" or self.original_reach is not None)
         pts = hand.point_sets(h, spheres=True) if cull else hand.point_sets(h)

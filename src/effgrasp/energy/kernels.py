@@ -1,0 +1,170 @@
+"""A fused CPU kernel for the paper energy's SDF part, for gradient-free callers.
+
+Energy-field guidance evaluates the energy of B x K proposals without autograd, and on a
+CPU its time went to SDF lookups and the sphere culling's bookkeeping (issue 12): each
+grid lookup costs ~50 ns through `grid_sample` plus as much again in the tensors around
+it. This kernel (numba, parallel over grasps) reads the grid of every hand point once
+and keeps, per grasp, only what the ERF and the SPF need:
+
+- the deepest penetration, max_j ReLU(-sdf(p_j)) (paper Eq. 7);
+- the indices of the K points of smallest |sdf| (the SPF's Top-K, Eq. 8).
+
+The field is `SDFGrid.__call__`'s: trilinear interpolation of the node values at the
+box point nearest to p (align_corners=True, border padding) plus the distance from p to
+the box. The arithmetic runs in float64, so values agree with `grid_sample`'s float32
+to ~1e-8 m; only a near-tie in the Top-K can pick another point, which moves the SPF by
+at most that point's distance difference / K (far under the 0.1 mm budget; tested).
+
+Without numba (it is a dependency, but may fail to import on exotic platforms),
+`available()` is False and `PhysicsEnergy` uses the culled torch path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["available", "sdf_extremes"]
+
+try:  # numba compiles on first use (cached on disk afterwards)
+    import numba
+
+    _NUMBA = True
+except Exception:  # noqa: BLE001 - any import failure means: use the torch path
+    numba = None
+    _NUMBA = False
+
+
+def available() -> bool:
+    """Whether the compiled kernel can run here."""
+    return _NUMBA
+
+
+if _NUMBA:
+
+    @numba.njit(cache=True, inline="always")
+    def _axis(p: float, lo: float, scale: float, n: int) -> tuple[int, float]:
+        f = (p - lo) * scale
+        if f < 0.0:
+            f = 0.0
+        top = n - 1.0
+        if f > top:
+            f = top
+        i = int(f)
+        if i > n - 2:
+            i = max(n - 2, 0)
+        return i, f - i
+
+    @numba.njit(cache=True, inline="always")
+    def _lookup(px, py, pz, values, lower, upper, scale):
+        nz, ny, nx = values.shape
+        ix, tx = _axis(px, lower[0], scale[0], nx)
+        iy, ty = _axis(py, lower[1], scale[1], ny)
+        iz, tz = _axis(pz, lower[2], scale[2], nz)
+        jx, jy, jz = min(ix + 1, nx - 1), min(iy + 1, ny - 1), min(iz + 1, nz - 1)
+        c00 = values[iz, iy, ix] * (1.0 - tx) + values[iz, iy, jx] * tx
+        c01 = values[iz, jy, ix] * (1.0 - tx) + values[iz, jy, jx] * tx
+        c10 = values[jz, iy, ix] * (1.0 - tx) + values[jz, iy, jx] * tx
+        c11 = values[jz, jy, ix] * (1.0 - tx) + values[jz, jy, jx] * tx
+        v = (c00 * (1.0 - ty) + c01 * ty) * (1.0 - tz) + (c10 * (1.0 - ty) + c11 * ty) * tz
+        dx = max(lower[0] - px, 0.0, px - upper[0])
+        dy = max(lower[1] - py, 0.0, py - upper[1])
+        dz = max(lower[2] - pz, 0.0, pz - upper[2])
+        if dx > 0.0 or dy > 0.0 or dz > 0.0:
+            v += np.sqrt(dx * dx + dy * dy + dz * dz)
+        return v
+
+    @numba.njit(cache=True, inline="always")
+    def _keep(g, j, a, top_val, top_idx, filled, worst, worst_at, k):
+        """Offer point j with |sdf| = a to grasp g's Top-K (slots, fill count, worst slot)."""
+        if filled[g] < k:
+            top_val[g, filled[g]] = a
+            top_idx[g, filled[g]] = j
+            filled[g] += 1
+            if filled[g] < k:
+                return
+        elif a < worst[g]:
+            top_val[g, worst_at[g]] = a
+            top_idx[g, worst_at[g]] = j
+        else:
+            return
+        w, at = -1.0, 0
+        for s in range(k):
+            if top_val[g, s] > w:
+                w, at = top_val[g, s], s
+        worst[g], worst_at[g] = w, at
+
+    @numba.njit(parallel=True, cache=True)
+    def _extremes(points, point_major, values, lower, upper, scale, k, want_top):  # pragma: no cover - compiled
+        # point_major: points is (N, B, 3) (how HandModel poses them), else (B, N, 3).
+        # The loops follow the memory order: a grasp's points lie B * 3 floats apart in
+        # the point-major buffer, and reading them grasp by grasp missed the cache.
+        if point_major:
+            n, b = points.shape[0], points.shape[1]
+        else:
+            b, n = points.shape[0], points.shape[1]
+        depth = np.zeros(b, dtype=np.float64)
+        top_val = np.full((b, k), np.inf, dtype=np.float64)
+        top_idx = np.zeros((b, k), dtype=np.int64)
+        filled = np.zeros(b, dtype=np.int64)
+        worst = np.full(b, np.inf, dtype=np.float64)
+        worst_at = np.zeros(b, dtype=np.int64)
+        block = 32
+        for blk in numba.prange((b + block - 1) // block):
+            g0, g1 = blk * block, min(b, (blk + 1) * block)
+            if point_major:
+                for j in range(n):
+                    for g in range(g0, g1):
+                        v = _lookup(float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2]),
+                                    values, lower, upper, scale)
+                        if -v > depth[g]:
+                            depth[g] = -v
+                        if want_top and (filled[g] < k or abs(v) < worst[g]):
+                            _keep(g, j, abs(v), top_val, top_idx, filled, worst, worst_at, k)
+            else:
+                for g in range(g0, g1):
+                    for j in range(n):
+                        v = _lookup(float(points[g, j, 0]), float(points[g, j, 1]), float(points[g, j, 2]),
+                                    values, lower, upper, scale)
+                        if -v > depth[g]:
+                            depth[g] = -v
+                        if want_top and (filled[g] < k or abs(v) < worst[g]):
+                            _keep(g, j, abs(v), top_val, top_idx, filled, worst, worst_at, k)
+        return depth, top_val, top_idx
+
+
+def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """ERF depth and Top-K indices of hand points in one pass over the grid.
+
+    Args:
+        points: (..., N, 3) hand surface points on the CPU (any strides), metres.
+        grid: the object's `SDFGrid`.
+        top_k: K of the SPF (None: no Top-K).
+
+    Returns:
+        depth (...) = max_j ReLU(-sdf(p_j)) in the points' dtype, and (..., K) long
+        indices of the K points of smallest |sdf| (None without `top_k`).
+
+    Raises:
+        RuntimeError: numba is not available (check `available()` first).
+    """
+    if not _NUMBA:
+        raise RuntimeError("effgrasp.energy.kernels needs numba")
+    lead, n = points.shape[:-2], points.shape[-2]
+    flat = points.reshape(-1, n, 3)
+    k = min(int(top_k), n) if top_k is not None else 1
+    values = grid.values.detach().cpu().numpy()
+    lower = np.asarray(grid.lower, dtype=np.float64)
+    upper = np.asarray(grid.upper, dtype=np.float64)
+    res = np.array([values.shape[2], values.shape[1], values.shape[0]], dtype=np.float64)  # x, y, z
+    scale = (res - 1.0) / np.maximum(upper - lower, 1e-12)
+    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    flat = flat.detach()
+    major = flat.transpose(0, 1)
+    point_major = bool(major.is_contiguous()) and not flat.is_contiguous()
+    array = major.numpy() if point_major else flat.contiguous().numpy()
+    depth, _, idx = _extremes(array, point_major, values, lower, upper, scale, k, top_k is not None)
+    out_depth = torch.from_numpy(depth).to(points.dtype).reshape(lead)
+    if top_k is None:
+        return out_depth, None
+    return out_depth, torch.from_numpy(idx).reshape(*lead, k)
