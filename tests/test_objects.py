@@ -215,3 +215,15 @@ def test_bad_arguments_raise() -> None:
         ObjectModel.from_trimesh(box, "b", n_points=0)
     with pytest.raises(ValueError, match="Trimesh"):
         ObjectModel.from_trimesh(trimesh.Trimesh(), "empty")
+
+
+def test_nearest_points_tree_cache_follows_in_place_writes() -> None:
+    from effgrasp.objects.surface import nearest_points
+
+    cloud = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    q = torch.tensor([[0.9, 0.0, 0.0]])
+    assert int(nearest_points(q, cloud)[1]) == 1
+    cloud[1] = torch.tensor([5.0, 0.0, 0.0])  # in place: the cached tree must not answer
+    assert int(nearest_points(q, cloud)[1]) == 0
+    other = torch.tensor([[0.0, 0.0, 0.0], [0.95, 0.0, 0.0]])
+    assert int(nearest_points(q, other)[1]) == 1

@@ -42,6 +42,24 @@ def sample_surface(mesh: trimesh.Trimesh, n_points: int, seed: int = 0) -> tuple
     return points, normals
 
 
+_TREES: dict[tuple, tuple[torch.Tensor, cKDTree]] = {}
+
+
+def _tree(points: torch.Tensor) -> cKDTree:
+    """The k-d tree of a cloud, kept for the guidance's many calls on one object's cloud
+    (building it costs ~3-5 ms for 10k points, a tenth of an energy call). Keyed on the
+    tensor's storage, version counter (bumped by in-place writes) and shape; the entry
+    holds the tensor itself, so its storage cannot be freed and reused by another cloud
+    while the entry lives."""
+    key = (points.data_ptr(), points._version, tuple(points.shape), str(points.dtype), str(points.device))
+    entry = _TREES.get(key)
+    if entry is None:
+        if len(_TREES) >= 8:
+            _TREES.pop(next(iter(_TREES)))
+        entry = _TREES[key] = (points, cKDTree(points.detach().double().cpu().numpy()))
+    return entry[1]
+
+
 def nearest_points(
     queries: torch.Tensor, points: torch.Tensor, method: str = "auto", chunk_elements: int = 1 << 24
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -75,8 +93,7 @@ def nearest_points(
         if flat.shape[0] == 0:
             index = torch.zeros(0, dtype=torch.long, device=flat.device)
         elif method == "kdtree":
-            # Building the tree costs ~1 ms for 4k points, less than caching logic is worth.
-            tree = cKDTree(points.detach().double().cpu().numpy())
+            tree = _tree(points)
             _, found = tree.query(flat.detach().double().cpu().numpy(), k=1, workers=-1)
             index = torch.from_numpy(np.asarray(found, dtype=np.int64)).to(flat.device)
         else:
