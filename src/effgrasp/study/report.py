@@ -190,7 +190,8 @@ def _qualitative(records: list[dict], path: Path, max_objects: int = 4) -> Path 
     from ..viz.figure import grasp_grid
 
     by = {r["cell"]: r for r in records}
-    columns = {by[c]["label"]: Path(by[c]["grasps"]) for c in ("flow", "flow_eff", "ddpm_grad")
+    short = {"flow": "flow, vanilla", "flow_eff": "flow + EFF", "ddpm_grad": "DDPM + gradient"}
+    columns = {short[c]: Path(by[c]["grasps"]) for c in short
                if c in by and by[c].get("grasps") and Path(by[c]["grasps"]).is_file()}
     if len(columns) < 2:
         return None
