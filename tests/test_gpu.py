@@ -26,7 +26,7 @@ def test_gpu_trainer_configs_build(tmp_path) -> None:
 
 def test_fit_and_guided_sampling_on_cuda(tmp_path) -> None:
     write_fixture(DexGraspNetDataModule, tmp_path / "d")
-    dm = DexGraspNetDataModule(root=tmp_path / "d", num_points=256, batch_size=8, bounds="hand")
+    dm = DexGraspNetDataModule(root=tmp_path / "d", num_points=256, batch_size=8, bounds="hand", grasps_per_cloud=2)
     module = FlowMatchingModule(build_net("small", 33), nfe=4)
     L.Trainer(accelerator="gpu", devices=1, max_epochs=1, logger=False, enable_checkpointing=False,
               default_root_dir=tmp_path).fit(module, dm)
@@ -39,5 +39,5 @@ def test_fit_and_guided_sampling_on_cuda(tmp_path) -> None:
                                   energy=PhysicsEnergy(), generator=gen)
     assert out.states.device.type == "cuda" and torch.isfinite(out.states).all()
     e_gpu = PhysicsEnergy()(hand, obj, out.states)
-    e_cpu = PhysicsEnergy()(ShadowHand(n_surface_points=512), make_object("mug", 0), out.states.cpu())
+    e_cpu = PhysicsEnergy()(ShadowHand(n_surface_points=512), make_object("mug", 0), out.states.cpu())  # fused CPU kernel
     assert torch.allclose(e_gpu.total.cpu(), e_cpu.total, atol=1e-4)
