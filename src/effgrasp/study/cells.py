@@ -136,7 +136,8 @@ class Cell:
         overrides: `effgrasp-sample` overrides on top of the study options.
         params: what the cell varies, for tables and figures (e.g. {"nfe": 20}).
         objects: "split" (the study's dataset split), "heldout" (that split's objects of
-            the held-out families `HELDOUT_FAMILIES`) or "real" (the real meshes of
+            the held-out families `HELDOUT_FAMILIES`), "seen" (its other objects) or
+            "real" (the real meshes of
             `effgrasp.study.objects`, every one of them, `grasps` each).
     """
 
@@ -166,6 +167,8 @@ class Cell:
             where = ["data=synthetic", f"split={options.split}", f"max_objects={options.objects}"]
             if self.objects == "heldout":
                 where.append(f"data.families=[{','.join(HELDOUT_FAMILIES)}]")
+            elif self.objects == "seen":
+                where.append(f"data.exclude_families=[{','.join(HELDOUT_FAMILIES)}]")
         base = [
             *where, f"n={options.grasps}", f"nfe={options.nfe}", f"seed={options.seed}", f"ckpt_path={ckpt}",
             "evaluate=true", f"eval_engine={options.engine}", f"n_surface_points={options.n_surface_points}",
@@ -214,12 +217,14 @@ def _generalisation() -> list[Cell]:
     real = [Cell("generalisation", f"real_{name}", f"{label}, real meshes", model, overrides,
                  {"row": name, "objects": "real"}, objects="real") for name, label, model, overrides in rows]
     held = []
-    for name, label, guidance in (("flow", "vanilla", ("guidance=none",)),
-                                  ("flow_eff", "EFF", ("guidance=eff", "energy=eff"))):
-        held.append(Cell("generalisation", f"heldout_seen_{name}", f"trained on all families, {label}", "flow",
-                         guidance, {"row": name, "objects": "heldout", "trained": "all"}, objects="heldout"))
-        held.append(Cell("generalisation", f"heldout_unseen_{name}", f"trained without them, {label}", "heldout",
-                         guidance, {"row": name, "objects": "heldout", "trained": "without"}, objects="heldout"))
+    for fams in ("heldout", "seen"):
+        for name, label, guidance in (("flow", "vanilla", ("guidance=none",)),
+                                      ("flow_eff", "EFF", ("guidance=eff", "energy=eff"))):
+            for model, trained in (("flow", "all"), ("heldout", "without")):
+                what = "mug/torus/L-shape" if fams == "heldout" else "other families"
+                held.append(Cell("generalisation", f"{fams}_{trained}_{name}",
+                                 f"{what}, trained {'on all' if trained == 'all' else 'without mug/torus/L'}, {label}",
+                                 model, guidance, {"row": name, "objects": fams, "trained": trained}, objects=fams))
     return real + held
 
 
