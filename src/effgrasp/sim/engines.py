@@ -51,8 +51,15 @@ def make_world(name: str, protocol, settings: dict | None = None):
     return MujocoWorld(protocol, settings)
 
 
+#: Bumped when an engine's model of the scene changes in a way that can move verdicts
+#: (recorded in every metrics JSON, and part of the re-verification chunks' key, so
+#: chunks simulated by an older model are not reused). 2: MuJoCo's compound objects are
+#: one geom per convex part (were their convex hull).
+REVISIONS = {"pybullet": 1, "mujoco": 2}
+
+
 def engine_description(name: str, settings: dict | None = None) -> dict:
-    """What the metrics JSON records about an engine: name, version, own settings."""
+    """What the metrics JSON records about an engine: name, version, model revision, own settings."""
     if name == "pybullet":
         import importlib.metadata
 
@@ -60,12 +67,13 @@ def engine_description(name: str, settings: dict | None = None) -> dict:
             version = importlib.metadata.version("pybullet")
         except importlib.metadata.PackageNotFoundError:  # pragma: no cover - installed from source
             version = None
-        return {"engine": "pybullet", "version": version, "settings": {}}
+        return {"engine": "pybullet", "version": version, "revision": REVISIONS["pybullet"], "settings": {}}
     import mujoco
 
     from effgrasp.sim.mujoco_world import MujocoSettings
 
-    return {"engine": "mujoco", "version": mujoco.__version__, "settings": MujocoSettings.from_dict(settings).to_dict()}
+    return {"engine": "mujoco", "version": mujoco.__version__, "revision": REVISIONS["mujoco"],
+            "settings": MujocoSettings.from_dict(settings).to_dict()}
 
 
 def verdict(outcome) -> dict:

@@ -92,7 +92,10 @@ def reverify(root: str | Path, engine: str = "both", workers: int = 2, chunk: in
     max_pen = float(manifest.get("config", {}).get("max_pen_mm", VALID_PEN_MM))
     h = hashlib.sha256()
     h.update(states.numpy().tobytes())
-    h.update(json.dumps([SimProtocol().to_dict(), list(names)], sort_keys=True).encode())
+    from effgrasp.sim.engines import REVISIONS
+
+    # The engines' model revisions: chunks an older scene model simulated are not reused.
+    h.update(json.dumps([SimProtocol().to_dict(), list(names), [REVISIONS[e] for e in names]], sort_keys=True).encode())
     key = h.hexdigest()[:16]
     work = Path(work_dir) if work_dir else Path("logs") / "reverify" / root.name
     work = work / key
