@@ -95,14 +95,11 @@ if _NUMBA:
         worst[g], worst_at[g] = w, at
 
     @numba.njit(parallel=True, cache=True)
-    def _extremes(points, point_major, values, lower, upper, scale, k, want_top):  # pragma: no cover - compiled
-        # point_major: points is (N, B, 3) (how HandModel poses them), else (B, N, 3).
-        # The loops follow the memory order: a grasp's points lie B * 3 floats apart in
-        # the point-major buffer, and reading them grasp by grasp missed the cache.
-        if point_major:
-            n, b = points.shape[0], points.shape[1]
-        else:
-            b, n = points.shape[0], points.shape[1]
+    def _extremes(points, values, lower, upper, scale, k, want_top):  # pragma: no cover - compiled
+        # points: (N, B, 3), how HandModel poses them (point-major). The loops follow that
+        # memory order: a grasp's points lie B * 3 floats apart, and reading them grasp by
+        # grasp missed the cache.
+        n, b = points.shape[0], points.shape[1]
         depth = np.zeros(b, dtype=np.float64)
         top_val = np.full((b, k), np.inf, dtype=np.float64)
         top_idx = np.zeros((b, k), dtype=np.int64)
@@ -112,24 +109,14 @@ if _NUMBA:
         block = 32
         for blk in numba.prange((b + block - 1) // block):
             g0, g1 = blk * block, min(b, (blk + 1) * block)
-            if point_major:
-                for j in range(n):
-                    for g in range(g0, g1):
-                        v = _lookup(float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2]),
-                                    values, lower, upper, scale)
-                        if -v > depth[g]:
-                            depth[g] = -v
-                        if want_top and (filled[g] < k or abs(v) < worst[g]):
-                            _keep(g, j, abs(v), top_val, top_idx, filled, worst, worst_at, k)
-            else:
+            for j in range(n):
                 for g in range(g0, g1):
-                    for j in range(n):
-                        v = _lookup(float(points[g, j, 0]), float(points[g, j, 1]), float(points[g, j, 2]),
-                                    values, lower, upper, scale)
-                        if -v > depth[g]:
-                            depth[g] = -v
-                        if want_top and (filled[g] < k or abs(v) < worst[g]):
-                            _keep(g, j, abs(v), top_val, top_idx, filled, worst, worst_at, k)
+                    v = _lookup(float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2]),
+                                values, lower, upper, scale)
+                    if -v > depth[g]:
+                        depth[g] = -v
+                    if want_top and (filled[g] < k or abs(v) < worst[g]):
+                        _keep(g, j, abs(v), top_val, top_idx, filled, worst, worst_at, k)
         return depth, top_val, top_idx
 
 
@@ -159,11 +146,9 @@ def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.T
     res = np.array([values.shape[2], values.shape[1], values.shape[0]], dtype=np.float64)  # x, y, z
     scale = (res - 1.0) / np.maximum(upper - lower, 1e-12)
     numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
-    flat = flat.detach()
-    major = flat.transpose(0, 1)
-    point_major = bool(major.is_contiguous()) and not flat.is_contiguous()
-    array = major.numpy() if point_major else flat.contiguous().numpy()
-    depth, _, idx = _extremes(array, point_major, values, lower, upper, scale, k, top_k is not None)
+    # (N, B, 3) view: the posed points' own layout (a view of other layouts is read strided)
+    array = flat.detach().transpose(0, 1).numpy()
+    depth, _, idx = _extremes(array, values, lower, upper, scale, k, top_k is not None)
     out_depth = torch.from_numpy(depth).to(points.dtype).reshape(lead)
     if top_k is None:
         return out_depth, None
