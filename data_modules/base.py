@@ -217,14 +217,14 @@ class EpochSampler(Sampler):
         starts = torch.ones_like(obj, dtype=torch.bool)
         starts[1:] = obj[1:] != obj[:-1]
         pos = torch.arange(self.n)
-        first_of_object = torch.cummax(torch.where(starts, pos, torch.zeros_like(pos)), dim=0).values
-        group = torch.cumsum(starts | ((pos - first_of_object) % g == 0), dim=0) - 1  # (n,) group id
+        rank = pos - torch.cummax(torch.where(starts, pos, torch.zeros_like(pos)), dim=0).values  # within object
+        opens = rank % g == 0  # the first item of each group (every object start included)
+        group = torch.cumsum(opens, dim=0) - 1  # (n,) group id
         n_groups = int(group[-1]) + 1
         group_rank = torch.empty(n_groups, dtype=torch.long)
         group_rank[torch.randperm(n_groups, generator=gen)] = torch.arange(n_groups)
-        out = torch.sort(group_rank[group] * g + (pos - first_of_object) % g).indices  # shuffled groups, kept whole
-        leader_pos = torch.cummax(torch.where(starts | ((pos - first_of_object) % g == 0), pos, torch.zeros_like(pos)),
-                                  dim=0).values
+        out = torch.sort(group_rank[group] * g + rank % g).indices  # shuffled groups, kept whole
+        leader_pos = torch.cummax(torch.where(opens, pos, torch.zeros_like(pos)), dim=0).values
         return by_object[out], by_object[leader_pos][out]
 
 
