@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .cull import Candidates
+
 __all__ = ["available", "sdf_extremes"]
 
 try:  # numba compiles on first use (cached on disk afterwards)
@@ -120,8 +122,8 @@ if _NUMBA:
         return depth, top_val, top_idx
 
 
-def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """ERF depth and Top-K indices of hand points in one pass over the grid.
+def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.Tensor, Candidates | None]:
+    """ERF depth and the Top-K points of hand points in one pass over the grid.
 
     Args:
         points: (..., N, 3) hand surface points on the CPU (any strides), metres.
@@ -129,8 +131,10 @@ def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.T
         top_k: K of the SPF (None: no Top-K).
 
     Returns:
-        depth (...) = max_j ReLU(-sdf(p_j)) in the points' dtype, and (..., K) long
-        indices of the K points of smallest |sdf| (None without `top_k`).
+        depth (...) = max_j ReLU(-sdf(p_j)) in the points' dtype, and the K points of
+        smallest |sdf| as `cull.Candidates` (values (..., K) = their |sdf|, index (..., K)
+        into N), which `terms.spf_eff` takes as it takes the culled candidates (None
+        without `top_k`).
 
     Raises:
         RuntimeError: numba is not available (check `available()` first).
@@ -148,8 +152,9 @@ def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.T
     numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
     # (N, B, 3) view: the posed points' own layout (a view of other layouts is read strided)
     array = flat.detach().transpose(0, 1).numpy()
-    depth, _, idx = _extremes(array, values, lower, upper, scale, k, top_k is not None)
+    depth, top_val, idx = _extremes(array, values, lower, upper, scale, k, top_k is not None)
     out_depth = torch.from_numpy(depth).to(points.dtype).reshape(lead)
     if top_k is None:
         return out_depth, None
-    return out_depth, torch.from_numpy(idx).reshape(*lead, k)
+    return out_depth, Candidates(torch.from_numpy(top_val).to(points.dtype).reshape(*lead, k),
+                                 torch.from_numpy(idx).reshape(*lead, k))

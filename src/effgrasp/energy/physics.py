@@ -46,6 +46,12 @@ def _is_number(value: object, ok) -> bool:
     return bool(ok(float(value)))
 
 
+def _hand_centre(hand, pts) -> torch.Tensor:
+    """c_hand of the SPF: the mean of the fingertip keypoints and the palm centre, (..., 3)."""
+    tips = pts.keypoints[..., [i for i, k in enumerate(hand.keypoint_specs) if k.kind == "tip"], :]
+    return torch.cat([tips, pts.palm.unsqueeze(-2)], dim=-2).mean(dim=-2)
+
+
 def _can_cull(hand, obj) -> bool:
     """The hand has culling spheres and the object a grid with a Lipschitz bound."""
     return hasattr(hand, "subsphere_radius") and getattr(getattr(obj, "sdf_grid", None), "lipschitz", None) is not None
@@ -201,16 +207,13 @@ class PhysicsEnergy:
         with torch.no_grad():
             pts = hand.point_sets(h)
             zero = torch.zeros(pts.palm.shape[:-1], dtype=pts.palm.dtype, device=pts.palm.device)
-            depth, idx = kernels.sdf_extremes(pts.surface, obj.sdf_grid, self.top_k if self.use_spf else None)
+            depth, top = kernels.sdf_extremes(pts.surface, obj.sdf_grid, self.top_k if self.use_spf else None)
             erf = depth.to(zero.dtype) if self.use_erf else zero
             spf = srf = zero
             if self.use_spf:
                 obj_points = obj.points.to(pts.surface.device, pts.surface.dtype)
-                tips = pts.keypoints[..., [i for i, k in enumerate(hand.keypoint_specs) if k.kind == "tip"], :]
-                centre = torch.cat([tips, pts.palm.unsqueeze(-2)], dim=-2).mean(dim=-2)
-                chosen = torch.gather(pts.surface, -2, idx.unsqueeze(-1).expand(*idx.shape, 3))
-                nn_dist, _ = terms.nearest_point_distance(chosen, obj_points)
-                spf = (centre - obj_points.mean(dim=0)).norm(dim=-1) + nn_dist.mean(dim=-1)
+                spf = terms.spf_eff(pts.surface, top.values, _hand_centre(hand, pts), obj_points,
+                                    obj_points.mean(dim=0), self.top_k, index=top.index)
             if self.use_srf:
                 srf = terms.srf_eff(pts.keypoints, hand.keypoint_pair_mask, self.tau_self)
             total = self.w_erf * erf + self.w_spf * spf + self.w_srf * srf
@@ -231,10 +234,7 @@ class PhysicsEnergy:
         obj_points = obj.points.to(pts.surface.device, pts.surface.dtype)
         erf = spf = srf = zero
         if self.variant == "eff":
-            tips = None
-            if self.use_spf:
-                tips = pts.keypoints[..., [i for i, k in enumerate(hand.keypoint_specs) if k.kind == "tip"], :]
-                centre = torch.cat([tips, pts.palm.unsqueeze(-2)], dim=-2).mean(dim=-2)
+            centre = _hand_centre(hand, pts) if self.use_spf else None
             if cull:  # exact: only the points that can decide the ERF or the Top-K are looked up
                 cand = culled_surface_sdf(obj, hand, pts, self.top_k if self.use_spf else None, erf=self.use_erf)
                 if self.use_erf:
