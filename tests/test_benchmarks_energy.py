@@ -27,3 +27,36 @@ def test_sampler_benchmark_splits_guided_time_into_parts() -> None:
     parts = [out[f"{key}_{p}_ms"] for p in ("network", "kinematics", "sdf")]
     assert all(p > 0 for p in parts) and sum(parts) <= out[f"{key}_ms"]
     assert out[f"{key}_rest_ms"] > 0 and "unguided_b2_nfe2_network_ms" not in out
+
+
+def test_part_timers_keep_the_fused_kernel_and_restore_what_was_there(monkeypatch) -> None:
+    """The timers once shadowed `obj.sdf` on the object, which `PhysicsEnergy` reads as a
+    user's own field: guidance then left the fused kernel and the benchmark timed the
+    slower torch path. Wrapped on the class, the kernel still runs, and is timed."""
+    import torch
+
+    from effgrasp.benchmarks.energy import near_states
+    from effgrasp.benchmarks.sampler import PartTimers
+    from effgrasp.energy import PhysicsEnergy, kernels
+    from effgrasp.hand import ShadowHand
+    from effgrasp.objects import ObjectModel
+    from effgrasp.objects.shapes import make_object
+
+    assert kernels.available(), "numba is a dependency; the fused kernel should import"
+    hand = ShadowHand(n_surface_points=256)
+    obj = make_object("box", seed=0)
+    h = near_states(hand, obj, 2, 4)
+    calls = []
+    real = kernels.sdf_extremes
+    monkeypatch.setattr(kernels, "sdf_extremes", lambda *a, **k: calls.append(1) or real(*a, **k))
+    counted = kernels.sdf_extremes
+    had_own = "sdf" in vars(ObjectModel)
+    timers = PartTimers()
+    timers.wrap("sdf", type(obj), "sdf")
+    timers.wrap("sdf", kernels, "sdf_extremes")
+    with torch.no_grad(), timers.active():
+        PhysicsEnergy()(hand, obj, h)
+    assert calls and timers.seconds["sdf"] > 0 and timers.calls["sdf"] >= 1
+    timers.unwrap()
+    assert kernels.sdf_extremes is counted and ("sdf" in vars(ObjectModel)) == had_own
+    assert "sdf" not in vars(obj)

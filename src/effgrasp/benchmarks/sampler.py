@@ -8,9 +8,14 @@ by timers switched on around the parts (`PartTimers`):
 
 - network: every velocity evaluation (the U-Net forward; the encoder is timed apart);
 - kinematics: `hand.point_sets` (forward kinematics, surface points, keypoints, spheres);
-- sdf: every `obj.sdf` lookup (the culled grid queries);
+- sdf: the grid reads: `kernels.sdf_extremes` (the fused kernel that gradient-free CPU
+  calls take) and every `obj.sdf` lookup (the culled torch path elsewhere);
 - rest: the call minus those (nearest-point search of the SPF's Top-K, culling
   bookkeeping, SRF, proposals and weights).
+
+The timers wrap the class's `sdf` method, not the object's: an `sdf` set on the object
+itself means "a user's own field" to `PhysicsEnergy`, which then leaves the fused kernel
+(reading the grid) aside, and the benchmark would time the slower torch path.
 
 Without the shipped checkpoint (a source tree without `checkpoints/`) an untrained
 `small` network stands in; `model` in the output says which.
@@ -25,10 +30,12 @@ from pathlib import Path
 
 import torch
 
-from ..energy import PhysicsEnergy
+from ..energy import PhysicsEnergy, kernels
 from ..flow import EnergyFieldGuidance
 
 __all__ = ["PartTimers", "default_checkpoint", "run"]
+
+_MISSING = object()
 
 
 def default_checkpoint() -> Path | None:
@@ -40,9 +47,10 @@ def default_checkpoint() -> Path | None:
 class PartTimers:
     """Wall-time accumulators around methods of given objects, switched on in a `with` block.
 
-    `timers.wrap("sdf", obj, "sdf")` makes `obj.sdf` (an instance attribute shadowing
-    the method) add its time to `timers.seconds["sdf"]` while the timers are on; nested
-    calls of the same part are counted once.
+    `timers.wrap("sdf", type(obj), "sdf")` makes every `obj.sdf` call add its time to
+    `timers.seconds["sdf"]` while the timers are on; nested calls of the same part (or of
+    two callables wrapped under one part) are counted once. `unwrap` puts back exactly
+    what was there: the owner's own attribute, or none (the inherited one).
     """
 
     def __init__(self) -> None:
@@ -50,10 +58,11 @@ class PartTimers:
         self.calls: dict[str, int] = {}
         self.on = False
         self._depth: dict[str, int] = {}
-        self._wrapped: list[tuple[object, str]] = []
+        self._wrapped: list[tuple[object, str, object]] = []
 
     def wrap(self, part: str, owner: object, name: str) -> None:
         inner = getattr(owner, name)
+        own = vars(owner).get(name, _MISSING)
         self.seconds.setdefault(part, 0.0)
         self.calls.setdefault(part, 0)
         self._depth.setdefault(part, 0)
@@ -71,7 +80,7 @@ class PartTimers:
                 self._depth[part] -= 1
 
         setattr(owner, name, timed)
-        self._wrapped.append((owner, name))
+        self._wrapped.append((owner, name, own))
 
     def reset(self) -> None:
         for k in self.seconds:
@@ -86,8 +95,11 @@ class PartTimers:
             self.on = False
 
     def unwrap(self) -> None:
-        for owner, name in self._wrapped:
-            delattr(owner, name)
+        for owner, name, own in reversed(self._wrapped):
+            if own is _MISSING:
+                delattr(owner, name)
+            else:
+                setattr(owner, name, own)
         self._wrapped.clear()
 
 
@@ -162,7 +174,8 @@ def run(device: str = "cpu", batches: tuple[int, ...] = (16, 64), nfes: tuple[in
     timers.wrap("network", net.unet, "forward")
     timers.wrap("encoder", net, "encode")
     timers.wrap("kinematics", hand, "point_sets")
-    timers.wrap("sdf", obj, "sdf")
+    timers.wrap("sdf", type(obj), "sdf")
+    timers.wrap("sdf", kernels, "sdf_extremes")
     out: dict = {"device": device, "model": model, "object": obj_name, "object_points_net": n_points,
                  "num_proposals": num_proposals, "n_surface_points": hand.n_surface_points, "method": "euler",
                  "torch_threads": torch.get_num_threads(), "repeats": repeats}
