@@ -60,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     verify.add_argument("--apply", action="store_true",
                         help="rewrite the grasp file and manifest, keeping the grasps valid in every engine")
     verify.add_argument("--keep-engines", default=None,
-                        help="with --apply: comma-separated engines whose verdict decides (default: all run)")
+                        help="with --apply: comma-separated engines whose verdict decides (default: all run); "
+                             "an engine not run now decides by the verdicts an earlier re-verification stored")
     verify.add_argument("--json", default=None, help="also write the report here")
     verify.add_argument("--no-progress", action="store_true")
     mesh = sub.add_parser("mesh", help="check a mesh before use: extents, closed or not, the repair, volume, "

@@ -12,6 +12,11 @@ why (the first direction that failed, or the settle step). ``--apply`` keeps the
 that are *valid* in every engine run (Suc.6 and Pen under ``max_pen_mm``), records the new
 verdicts in each kept grasp's metadata (``reverified``), and rewrites the grasp file and
 the manifest atomically; the recipes, splits and point clouds are untouched.
+
+When one engine's scene model changes (its `sim.engines.REVISIONS` entry), re-run that
+engine alone and let the other's stored verdicts decide, e.g.
+
+    effgrasp-data verify data/synthetic --engine mujoco --apply --keep-engines pybullet
 """
 
 from __future__ import annotations
@@ -160,11 +165,22 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
     """Keep the grasps valid in ``keep_engines`` (default: every engine of ``report``);
     rewrite the grasp file and manifest. Every kept grasp records all engines' verdicts.
 
+    An engine of ``keep_engines`` that ``report`` did not run decides by the verdict an
+    earlier re-verification stored in each grasp (``metadata[i]["reverified"][engine]``):
+    re-running one engine whose model changed (``--engine mujoco``) refreshes its
+    verdicts while the other engine's still apply, without simulating them again.
+
     Returns:
-        The new manifest (its ``reverified`` entry says what was kept and why).
+        The new manifest (its ``reverified`` entry says what was kept and why; the entry
+        it replaces is kept under ``previous``).
+
+    Raises:
+        ValueError: the verdicts do not match the grasp file, or an engine of
+            ``keep_engines`` was neither run nor stored for every grasp.
     """
     from effgrasp.io.dga import read_dga_grasps, write_dga_grasps
     from effgrasp.atomic import atomic_write_bytes
+    from effgrasp.sim.agreement import compare
 
     root = Path(root)
     verdicts = json.loads(Path(report["per_grasp_file"]).read_text())["rows"]
@@ -174,18 +190,28 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
         raise ValueError(f"{report['per_grasp_file']}: {len(verdicts)} verdicts for {len(records)} grasps; re-run verify")
     names = report["engines"]
     rule_engines = list(keep_engines or names)
-    unknown = [e for e in rule_engines if e not in names]
-    if unknown:
-        raise ValueError(f"keep_engines {unknown} were not run; the report has {names}")
+    stored = [dict(m.get("reverified") or {}) for m in data["metadata"]]
+    for e in rule_engines:
+        if e not in names and not all(isinstance(s.get(e), bool) for s in stored):
+            raise ValueError(f"keep_engines {e!r} was not run (the report has {names}) and "
+                             f"{root / GRASP_FILE} does not store its verdict for every grasp "
+                             f"(metadata 'reverified'); run it with --engine {e}")
+
+    def suc6(i: int, e: str) -> bool:
+        return bool(verdicts[i][e]["suc6"]) if e in names else bool(stored[i][e])
+
     max_pen = report["max_pen_mm"]
     keep = [i for i, v in enumerate(verdicts)
-            if v["pen_mm"] is not None and v["pen_mm"] < max_pen and all(v[e]["suc6"] for e in rule_engines)]
+            if v["pen_mm"] is not None and v["pen_mm"] < max_pen and all(suc6(i, e) for e in rule_engines)]
     extras = []
     for i in keep:
         entry = {k: v for k, v in data["metadata"][i].items()
                  if k not in ("rotations", "joint_positions", "translations", "object_name", "scale")}
-        entry["reverified"] = {"key": report["key"], "pen_mm": verdicts[i]["pen_mm"],
-                               **{e: verdicts[i][e]["suc6"] for e in names}}
+        keys = dict(stored[i].get("keys") or {e: stored[i]["key"] for e in ("pybullet", "mujoco")
+                                               if e in stored[i] and "key" in stored[i]})
+        keys.update({e: report["key"] for e in names})
+        entry["reverified"] = {**stored[i], "key": report["key"], "keys": keys, "pen_mm": verdicts[i]["pen_mm"],
+                               **{e: bool(verdicts[i][e]["suc6"]) for e in names}}
         extras.append(entry)
     info = dict(data["info"])
     write_dga_grasps(root / GRASP_FILE, records.states[keep], [records.object_names[i] for i in keep], 1.0,
@@ -194,19 +220,30 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
     counts = Counter(records.object_names[i] for i in keep)
     recipes = json.loads((root / "objects.json").read_text())
     splits = {s: [n for n, r in recipes.items() if r["split"] == s] for s in ("train", "val", "test")}
+    engines = sorted({*names, *(e for e in ("pybullet", "mujoco") if all(isinstance(s.get(e), bool) for s in stored))})
+    agreement = report.get("agreement")
+    if agreement is None and len(engines) == 2:  # one engine re-run: compare with the other's stored verdicts
+        agreement = compare([suc6(i, engines[0]) for i in range(len(verdicts))],
+                            [suc6(i, engines[1]) for i in range(len(verdicts))], names=tuple(engines))
+    valid_every = sum(1 for i, v in enumerate(verdicts)
+                      if v["pen_mm"] is not None and v["pen_mm"] < max_pen and all(suc6(i, e) for e in engines))
+    previous = manifest.get("reverified")
+    if isinstance(previous, dict):
+        previous = {k: v for k, v in previous.items() if k != "previous"}
     manifest["counts"]["grasps"] = len(keep)
     manifest["counts"]["grasps_per_split"] = {s: sum(counts[n] for n in v) for s, v in splits.items()}
     manifest["yield"]["verified"] = len(keep)
     manifest["yield"]["verified_per_optimised"] = len(keep) / max(1, manifest["yield"]["optimised"])
     manifest["reverified"] = {
-        "engines": names, "protocol": report["protocol"], "key": report["key"], "before": len(records),
-        "kept": len(keep), "dropped": len(records) - len(keep),
+        "engines": engines, "run_now": names, "protocol": report["protocol"], "key": report["key"],
+        "before": len(records), "kept": len(keep), "dropped": len(records) - len(keep),
         "rule": f"Suc.6 in {' and '.join(rule_engines)} and Pen < {max_pen} mm",
-        "valid_in_every_engine": report.get("valid_in_every_engine"),
-        "agreement": report.get("agreement"),
+        "valid_in_every_engine": valid_every,
+        "agreement": agreement,
         "changed": {e: {k: report[e][k] for k in ("changed", "changed_reasons", "changed_by_family")} for e in names},
         "objects_without_grasps": sorted(n for n in recipes if counts[n] == 0),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "previous": previous,
     }
     atomic_write_bytes(root / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
     return manifest
