@@ -10,7 +10,7 @@ Studies (paper section in brackets):
   gradient guidance, flow + energy-field guidance.
 - `nfe` (Fig. 5): flow + EFF and DDPM + gradient guidance at NFE 5, 10, 20, 50, 100.
 - `ablation` (Table 3): lines a-f of the energy terms under EFF guidance.
-- `sensitivity` (appendix): s, tau, each weight, and K, sigma_local (ours).
+- `sensitivity` (appendix): s, tau, each weight, and K, sigma_local, hand points (ours).
 - `generalisation` (cross-dataset table): the shipped models on real meshes of
   pybullet_data no training shape resembles (`effgrasp.study.objects`).
 """
@@ -59,6 +59,8 @@ SENSITIVITY = {
     "w_srf": ("energy.w_srf", (0.1, 0.25, 0.4, 0.5, 1.0)),
     "K": ("guidance.num_proposals", (8, 16, 32, 64, 128)),
     "sigma_local": ("guidance.sigma_local", (0.02, 0.05, 0.1)),
+    # ours too: the hand points the energies read, which set the guidance's cost with K
+    "hand_points": ("n_surface_points", (512, 1024, 2048)),
 }
 
 
