@@ -85,8 +85,11 @@ def test_study_runs_resumes_and_reports(tmp_path, monkeypatch) -> None:
     written = write_reports(results)
     text = (results / "ablation.md").read_text()
     assert results / "ablation.md" in written and "(a) none (vanilla FM)" in text and "line_e: 67.2" in text
+    from effgrasp.cli.study import _report
     from effgrasp.study.report import update_results_md
 
+    _report(results)  # a results folder with no RESULTS.md beside it: no stray one is made
+    assert not (results.parent / "RESULTS.md").exists()
     md = tmp_path / "RESULTS.md"
     md.write_text("# Results\n\nWhat we found: by hand.\n")
     update_results_md(md, [results / "ablation.md"])

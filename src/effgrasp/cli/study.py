@@ -53,8 +53,13 @@ def _report(results: Path) -> None:
     for path in written:
         print(path)
     pages = [p for p in written if p.suffix == ".md"]
-    if pages:
-        print(update_results_md(results.parent / "RESULTS.md", pages))
+    gather = results.parent / "RESULTS.md"
+    # Only a results folder beside an existing RESULTS.md (docs/results by default) feeds
+    # it: a side folder (--results docs/results/check) must not create a stray RESULTS.md.
+    if pages and gather.is_file():
+        print(update_results_md(gather, pages))
+    elif pages:
+        print(f"[effgrasp-study] {gather} does not exist: tables written under {results} only")
 
 
 def main(argv: list[str] | None = None) -> int:
