@@ -7,6 +7,12 @@ handle's hole. Non-convex objects are split into convex parts: CoACD when instal
 below), else pybullet's V-HACD. Convex meshes (volume within 1 % of the hull's) skip
 the decomposition. The parts go into one OBJ with an `o` group per part, which pybullet
 loads as a compound of convex hulls.
+
+CoACD runs in a child process (`effgrasp.sim._coacd_worker`): it is native code that
+crashes on some real meshes (a segfault on one of pybullet_data's), and in-process that
+took the evaluator, and a whole study, down with it. When the child fails (a signal, an
+error or a 10-minute timeout) the mesh is decomposed with V-HACD instead, with a
+warning that names the mesh and how CoACD ended.
 """
 
 from __future__ import annotations
@@ -14,7 +20,11 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import os
+import signal
+import subprocess
+import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -22,11 +32,57 @@ import trimesh
 
 from effgrasp.sim.urdf import cache_dir
 
-__all__ = ["CONVEX_RATIO", "convex_parts", "convex_parts_file", "mesh_digest", "read_parts_file"]
+__all__ = ["CONVEX_RATIO", "DecompositionError", "convex_parts", "convex_parts_file", "mesh_digest", "read_parts_file"]
 
 #: A mesh whose volume is at least this fraction of its hull's is treated as convex.
 CONVEX_RATIO = 0.99
 _METHOD_VERSION = "1"
+
+#: CoACD's fast settings: no manifold pre-processing (object meshes are watertight
+#: already) and a shallow tree search; concavity threshold 0.05 of the size.
+COACD_SETTINGS = dict(threshold=0.05, max_convex_hull=16, preprocess_mode="off", mcts_iterations=50,
+                      mcts_max_depth=2, resolution=1000)
+
+#: The child process that runs CoACD (a test swaps in one that crashes).
+COACD_COMMAND = [sys.executable, "-m", "effgrasp.sim._coacd_worker"]
+COACD_TIMEOUT_S = 600.0
+
+
+class DecompositionError(RuntimeError):
+    """The CoACD child process did not return parts (it crashed, failed or timed out)."""
+
+
+def _ended(returncode: int) -> str:
+    if returncode < 0:
+        try:
+            return f"signal {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"signal {-returncode}"
+    return f"exit status {returncode}"
+
+
+def _coacd_isolated(mesh: trimesh.Trimesh, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """CoACD's parts of `mesh`, computed in a child process.
+
+    Raises:
+        DecompositionError: the child crashed, failed or ran past `COACD_TIMEOUT_S`.
+    """
+    with tempfile.TemporaryDirectory(prefix="effgrasp_coacd_") as tmp:
+        src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
+        np.savez(src, vertices=np.asarray(mesh.vertices, dtype=np.float64),
+                 faces=np.asarray(mesh.faces, dtype=np.int64), seed=np.int64(seed))
+        try:
+            proc = subprocess.run([*COACD_COMMAND, str(src), str(dst)], capture_output=True, text=True,
+                                  timeout=COACD_TIMEOUT_S)
+        except subprocess.TimeoutExpired as err:
+            raise DecompositionError(f"CoACD ran past {COACD_TIMEOUT_S:.0f} s") from err
+        if proc.returncode != 0 or not dst.is_file():
+            tail = (proc.stderr or "").strip().splitlines()[-3:]
+            raise DecompositionError(f"CoACD ended with {_ended(proc.returncode)}"
+                                     + (f": {' | '.join(tail)}" if tail else ""))
+        data = np.load(dst)
+        n = len([k for k in data.files if k.startswith("v")])
+        return [(data[f"v{i}"], data[f"f{i}"]) for i in range(n)]
 
 
 def mesh_digest(mesh: trimesh.Trimesh) -> str:
@@ -44,30 +100,21 @@ def _decompose(
     if mesh.is_volume and mesh.volume >= CONVEX_RATIO * hull.volume:
         return [(np.asarray(hull.vertices), np.asarray(hull.faces))], "hull"
     try:
-        import coacd
+        import coacd  # noqa: F401 - only whether it is installed; it runs in a child process
     except ImportError:
-        coacd = None
-    if coacd is not None:
-        coacd.set_log_level("error")
-        mesh = _coarse(mesh)
-        # Fast settings: no manifold pre-processing (object meshes are watertight
-        # already) and a shallow tree search; concavity threshold 0.05 of the size.
-        parts = coacd.run_coacd(
-            coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
-            threshold=0.05,
-            max_convex_hull=16,
-            preprocess_mode="off",
-            mcts_iterations=50,
-            mcts_max_depth=2,
-            resolution=1000,
-            seed=seed,
-        )
-        out = []
-        for verts, faces in parts:
-            h = trimesh.Trimesh(verts, faces, process=False).convex_hull
-            out.append((np.asarray(h.vertices), np.asarray(h.faces)))
-        return out, "coacd"
-    return _vhacd(mesh), "vhacd"
+        return _vhacd(mesh), "vhacd"
+    coarse = _coarse(mesh)
+    try:
+        parts = _coacd_isolated(coarse, seed)
+    except DecompositionError as err:
+        warnings.warn(f"convex decomposition of mesh {mesh_digest(mesh)} ({len(mesh.faces)} faces): {err}; "
+                      "decomposing it with V-HACD instead", RuntimeWarning, stacklevel=3)
+        return _vhacd(mesh), "vhacd"
+    out = []
+    for verts, faces in parts:
+        h = trimesh.Trimesh(verts, faces, process=False).convex_hull
+        out.append((np.asarray(h.vertices), np.asarray(h.faces)))
+    return out, "coacd"
 
 
 #: Meshes with more faces are decimated before CoACD. Its concavity threshold (5 % of
@@ -101,10 +148,11 @@ def _vhacd(mesh: trimesh.Trimesh) -> list[tuple[np.ndarray, np.ndarray]]:
             pybullet.vhacd(src, dst, log, resolution=100000, physicsClientId=client)
         finally:
             pybullet.disconnect(client)
-        scene = trimesh.load(dst, force="scene", process=False)
+        # Its output has an `o` group per part; trimesh 5 would load them as one
+        # geometry (one hull for the whole object), so the groups are read by hand.
         out = []
-        for geom in scene.geometry.values():
-            h = geom.convex_hull
+        for verts in read_parts_file(dst):
+            h = trimesh.convex.convex_hull(verts)
             out.append((np.asarray(h.vertices), np.asarray(h.faces)))
         return out
 
