@@ -27,7 +27,9 @@ method: null             # euler | heun (flow); null: the checkpoint's
 seed: 0
 device: cpu              # cpu | cuda
 hand_urdf: null          # the dataset's hand URDF, where it is not the gymnasium-robotics MJCF
-n_surface_points: 2048   # hand points for the energies
+n_surface_points: 512    # hand points for the energies. 512 holds Suc.6 against 2048 on 270 test
+                         # grasps at NFE 20 (pybullet +1.5 [-2.6, +5.9], MuJoCo +1.5 [-3.3, +6.7]
+                         # points; docs/results/guidance_cost) at a quarter of the energy's cost
 out: ${paths.output_dir}/grasps.pt
 evaluate: false          # also simulate the grasps (effgrasp.sim) and add Suc.6/Suc.1/Pen/Div
 eval_workers: null       # simulation processes (null: all cores)
