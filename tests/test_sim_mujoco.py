@@ -321,3 +321,21 @@ def test_callbacks_read_each_other_through_common_only():
     assert SimulationEvalCallback(engine="both").engine == "both"
     with pytest.raises(ValueError, match="engine"):
         SimulationEvalCallback(engine="physx")
+
+
+def test_mujoco_warnings_go_to_the_logger_not_a_file(tmp_path, monkeypatch, caplog, mj: MujocoWorld):
+    """MuJoCo's default handler appends its warnings to MUJOCO_LOG.TXT in the working
+    directory (one appeared in the project root during a study); MujocoWorld routes
+    them to the `effgrasp.sim.mujoco` logger. An unstable step makes one here."""
+    import logging
+
+    import mujoco
+
+    monkeypatch.chdir(tmp_path)
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><freejoint/><geom size='0.1'/></body></worldbody></mujoco>")
+    data = mujoco.MjData(model)
+    data.qvel[:] = 1e300
+    with caplog.at_level(logging.DEBUG, logger="effgrasp.sim.mujoco"):
+        mujoco.mj_step(model, data)
+    assert "MuJoCo:" in caplog.text and not (tmp_path / "MUJOCO_LOG.TXT").exists()

@@ -77,6 +77,7 @@ worker. One MjModel is compiled per object (hand + that object), once per worker
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -325,6 +326,19 @@ class _ObjectModel:
                 self.finger_of_geom[g] = finger
 
 
+
+_LOG = logging.getLogger("effgrasp.sim.mujoco")
+
+
+def _route_warnings(mujoco) -> None:
+    """Send MuJoCo's warnings to the `effgrasp.sim.mujoco` logger. Its default handler
+    appends them to MUJOCO_LOG.TXT in the working directory, a file in the user's project
+    for a grasp the evaluator reports anyway (a bad acceleration is an errored grasp)."""
+    if getattr(_route_warnings, "done", False):
+        return
+    mujoco.set_mju_user_warning(lambda msg: _LOG.debug("MuJoCo: %s", msg.strip()))
+    _route_warnings.done = True
+
 class MujocoWorld:
     """The grasp test in MuJoCo, one compiled model per registered object.
 
@@ -336,6 +350,7 @@ class MujocoWorld:
     def __init__(self, protocol: SimProtocol | None = None, settings: MujocoSettings | dict | None = None) -> None:
         import mujoco
 
+        _route_warnings(mujoco)
         from effgrasp.hand.assets import load_shadowhand_assets
 
         self.mj = mujoco
