@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -70,7 +71,8 @@ def _coacd_isolated(mesh: trimesh.Trimesh, seed: int) -> list[tuple[np.ndarray, 
     with tempfile.TemporaryDirectory(prefix="effgrasp_coacd_") as tmp:
         src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(src, vertices=np.asarray(mesh.vertices, dtype=np.float64),
-                 faces=np.asarray(mesh.faces, dtype=np.int64), seed=np.int64(seed))
+                 faces=np.asarray(mesh.faces, dtype=np.int64), seed=np.int64(seed),
+                 settings=np.array(json.dumps(COACD_SETTINGS)))
         try:
             proc = subprocess.run([*COACD_COMMAND, str(src), str(dst)], capture_output=True, text=True,
                                   timeout=COACD_TIMEOUT_S)
