@@ -326,7 +326,6 @@ class _ObjectModel:
                 self.finger_of_geom[g] = finger
 
 
-
 _LOG = logging.getLogger("effgrasp.sim.mujoco")
 
 
@@ -339,6 +338,7 @@ def _route_warnings(mujoco) -> None:
     mujoco.set_mju_user_warning(lambda msg: _LOG.debug("MuJoCo: %s", msg.strip()))
     _route_warnings.done = True
 
+
 class MujocoWorld:
     """The grasp test in MuJoCo, one compiled model per registered object.
 
@@ -350,9 +350,9 @@ class MujocoWorld:
     def __init__(self, protocol: SimProtocol | None = None, settings: MujocoSettings | dict | None = None) -> None:
         import mujoco
 
-        _route_warnings(mujoco)
         from effgrasp.hand.assets import load_shadowhand_assets
 
+        _route_warnings(mujoco)
         self.mj = mujoco
         self.protocol = protocol or SimProtocol()
         if settings is None or isinstance(settings, dict):

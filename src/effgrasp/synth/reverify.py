@@ -85,6 +85,7 @@ def reverify(root: str | Path, engine: str = "both", workers: int = 2, chunk: in
 
     from effgrasp.sim import SimProtocol, evaluate
     from effgrasp.sim.agreement import compare
+    from effgrasp.sim.engines import ENGINES
     from effgrasp.sim.engines import engine_names
     from effgrasp.sim.metrics import VALID_PEN_MM
 
@@ -181,6 +182,7 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
     from effgrasp.io.dga import read_dga_grasps, write_dga_grasps
     from effgrasp.atomic import atomic_write_bytes
     from effgrasp.sim.agreement import compare
+    from effgrasp.sim.engines import ENGINES
 
     root = Path(root)
     verdicts = json.loads(Path(report["per_grasp_file"]).read_text())["rows"]
@@ -191,8 +193,10 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
     names = report["engines"]
     rule_engines = list(keep_engines or names)
     stored = [dict(m.get("reverified") or {}) for m in data["metadata"]]
+    # engines whose verdict every grasp stores from an earlier re-verification
+    on_file = {e for e in ENGINES if all(isinstance(s.get(e), bool) for s in stored)}
     for e in rule_engines:
-        if e not in names and not all(isinstance(s.get(e), bool) for s in stored):
+        if e not in names and e not in on_file:
             raise ValueError(f"keep_engines {e!r} was not run (the report has {names}) and "
                              f"{root / GRASP_FILE} does not store its verdict for every grasp "
                              f"(metadata 'reverified'); run it with --engine {e}")
@@ -201,13 +205,17 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
         return bool(verdicts[i][e]["suc6"]) if e in names else bool(stored[i][e])
 
     max_pen = report["max_pen_mm"]
-    keep = [i for i, v in enumerate(verdicts)
-            if v["pen_mm"] is not None and v["pen_mm"] < max_pen and all(suc6(i, e) for e in rule_engines)]
+
+    def valid(i: int, engines) -> bool:
+        pen = verdicts[i]["pen_mm"]
+        return pen is not None and pen < max_pen and all(suc6(i, e) for e in engines)
+
+    keep = [i for i in range(len(verdicts)) if valid(i, rule_engines)]
     extras = []
     for i in keep:
         entry = {k: v for k, v in data["metadata"][i].items()
                  if k not in ("rotations", "joint_positions", "translations", "object_name", "scale")}
-        keys = dict(stored[i].get("keys") or {e: stored[i]["key"] for e in ("pybullet", "mujoco")
+        keys = dict(stored[i].get("keys") or {e: stored[i]["key"] for e in ENGINES
                                                if e in stored[i] and "key" in stored[i]})
         keys.update({e: report["key"] for e in names})
         entry["reverified"] = {**stored[i], "key": report["key"], "keys": keys, "pen_mm": verdicts[i]["pen_mm"],
@@ -220,13 +228,12 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
     counts = Counter(records.object_names[i] for i in keep)
     recipes = json.loads((root / "objects.json").read_text())
     splits = {s: [n for n, r in recipes.items() if r["split"] == s] for s in ("train", "val", "test")}
-    engines = sorted({*names, *(e for e in ("pybullet", "mujoco") if all(isinstance(s.get(e), bool) for s in stored))})
+    engines = sorted({*names, *on_file})
     agreement = report.get("agreement")
     if agreement is None and len(engines) == 2:  # one engine re-run: compare with the other's stored verdicts
         agreement = compare([suc6(i, engines[0]) for i in range(len(verdicts))],
                             [suc6(i, engines[1]) for i in range(len(verdicts))], names=tuple(engines))
-    valid_every = sum(1 for i, v in enumerate(verdicts)
-                      if v["pen_mm"] is not None and v["pen_mm"] < max_pen and all(suc6(i, e) for e in engines))
+    valid_every = sum(valid(i, engines) for i in range(len(verdicts)))
     previous = manifest.get("reverified")
     if isinstance(previous, dict):
         previous = {k: v for k, v in previous.items() if k != "previous"}
