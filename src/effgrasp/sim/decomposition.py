@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import importlib.util
 import json
 import os
 import signal
@@ -101,9 +102,7 @@ def _decompose(
     hull = mesh.convex_hull
     if mesh.is_volume and mesh.volume >= CONVEX_RATIO * hull.volume:
         return [(np.asarray(hull.vertices), np.asarray(hull.faces))], "hull"
-    try:
-        import coacd  # noqa: F401 - only whether it is installed; it runs in a child process
-    except ImportError:
+    if importlib.util.find_spec("coacd") is None:  # it runs in a child process: no need to load it here
         return _vhacd(mesh), "vhacd"
     coarse = _coarse(mesh)
     try:
