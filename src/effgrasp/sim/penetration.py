@@ -115,6 +115,32 @@ class HandGeometry:
             + frames[self._owner, :3, 3]
         )
 
+    def _sphere_candidates(self, points: np.ndarray, frames: np.ndarray) -> list[np.ndarray]:
+        """For each hull of `_planes`, the indices of the points in its bounding sphere.
+
+        Args:
+            points: (M, 3) world points.
+            frames: (L, 4, 4) link frames.
+
+        Returns:
+            One int array per hull, ascending.
+        """
+        if not self._planes:
+            return []
+        links = np.array([p[0] for p in self._planes])
+        centres = np.stack([p[3] for p in self._planes])  # (H, 3), link frames
+        radii = np.array([p[4] for p in self._planes])
+        world = np.einsum("hij,hj->hi", frames[links, :3, :3], centres) + frames[links, :3, 3]
+        # |p - c|^2 = |p|^2 - 2 p.c + |c|^2, one (M, H) product for all hulls; the
+        # sphere is grown by 1 mm so that rounding cannot drop a point on its boundary.
+        d2 = (
+            np.einsum("mi,mi->m", points, points)[:, None]
+            - 2.0 * points @ world.T
+            + np.einsum("hi,hi->h", world, world)[None, :]
+        )
+        inside = d2 < (radii + 1e-3)[None, :] ** 2
+        return [np.flatnonzero(inside[:, h]) for h in range(len(self._planes))]
+
     def inside_depth(
         self, points: np.ndarray, frames: np.ndarray, links: set[int] | None = None,
         inside_only: bool = False,
@@ -125,9 +151,9 @@ class HandGeometry:
             points: (M, 3) world points.
             frames: (L, 4, 4) link frames.
             links: only these link indices (default: all).
-            inside_only: only the positive depths are wanted (Pen): points outside a
-                hull's bounding box are skipped for that hull (a tighter, cheaper cull
-                than the bounding sphere).
+            inside_only: only the positive depths are wanted (Pen): each hull looks
+                only at the points in its bounding sphere (found for all hulls at once)
+                and, of those, in its bounding box.
 
         Returns:
             (M,) depth, metres: positive inside some link, <= 0 outside (for hulls the
@@ -135,8 +161,24 @@ class HandGeometry:
             hull's bounding sphere, or its box when `inside_only`).
         """
         depth = np.full(len(points), -np.inf)
-        for i, normals, offsets, centre, radius, lo, hi in self._planes:
+        candidates = self._sphere_candidates(points, frames) if inside_only else None
+        for h, (i, normals, offsets, centre, radius, lo, hi) in enumerate(self._planes):
             if links is not None and i not in links:
+                continue
+            if candidates is not None:
+                # Transforming only the points in the hull's bounding sphere (one
+                # distance matrix for all hulls) instead of all of them: most links of a
+                # grasp hold none of the object's points (Pen cost 15 -> ~5 ms a grasp).
+                subset = candidates[h]
+                if len(subset) == 0:
+                    continue
+                local = (points[subset] - frames[i, :3, 3]) @ frames[i, :3, :3]
+                near = np.flatnonzero(np.all((local > lo) & (local < hi), axis=1))
+                if len(near) == 0:
+                    continue
+                d = -(local[near] @ normals.T + offsets).max(axis=1)
+                target = subset[near]
+                depth[target] = np.maximum(depth[target], d)
                 continue
             local = (points - frames[i, :3, 3]) @ frames[i, :3, :3]
             # Only points inside the hull's bounding sphere (box) can be inside the hull.
