@@ -319,3 +319,27 @@ def test_fused_kernel_only_serves_gradient_free_cpu_calls(hand2048: ShadowHand, 
     patched = ObjectModel(mug.mesh, "patched", n_points=256)
     patched.sdf = lambda p: torch.zeros(p.shape[:-1])
     assert not energy._use_kernel(patched, h.detach())
+
+
+def test_kernel_warm_up_loads_the_signature_the_guidance_calls(hand2048: ShadowHand, mug: ObjectModel) -> None:
+    """`kernels.warm_up` (which effgrasp-sample runs while it loads the checkpoint) must
+    load the specialisation that a guidance call then uses, or the one-off load still
+    falls inside the timed sampling. Compared through numba's types of the arguments, so
+    that kernels loaded by earlier tests in this process cannot hide a mismatch."""
+    import numba
+
+    from effgrasp.energy import kernels
+
+    seen = []
+    real = kernels._extremes
+    try:
+        kernels._extremes = lambda points, *rest: seen.append(numba.typeof(points)) or real(points, *rest)
+        kernels.warm_up()
+        with torch.no_grad():
+            PhysicsEnergy()(hand2048, mug, _random_grasps(hand2048, (2, 3), seed=4))
+    finally:
+        kernels._extremes = real
+    assert len(seen) == 2 and seen[0] == seen[1], seen
+    thread = kernels.warm_up_in_background()
+    thread.join(timeout=60)
+    assert not thread.is_alive()

@@ -142,6 +142,13 @@ def sample(cfg: DictConfig) -> dict:
     energy = _build("energy", cfg)
     if guidance is not None:
         _check_guidance(guidance)
+    warm = None
+    if guidance is not None and getattr(energy, "fused", False) and str(cfg.device) == "cpu":
+        from effgrasp.energy import kernels
+
+        # Overlaps the kernel's one-off load (~0.3-0.5 s) with the checkpoint's and the
+        # objects' loading, instead of paying it inside the first object's sampling.
+        warm = kernels.warm_up_in_background()
     try:
         module = load_module(ckpt, map_location=cfg.device).to(cfg.device)
         entries, dm = _objects(cfg)
@@ -152,6 +159,8 @@ def sample(cfg: DictConfig) -> dict:
     hand = ShadowHand(device=cfg.device, n_surface_points=int(cfg.n_surface_points), urdf_path=cfg.hand_urdf)
     states, index, seconds, terms = [], [], 0.0, {"total": [], "erf": [], "spf": [], "srf": []}
     first_traj = None
+    if warm is not None:
+        warm.join()
     from tqdm.auto import tqdm
 
     for k, entry in enumerate(tqdm(entries, desc="sampling", unit="object", disable=len(entries) < 2)):

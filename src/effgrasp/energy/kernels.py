@@ -26,7 +26,7 @@ import torch
 
 from .cull import Candidates
 
-__all__ = ["available", "sdf_extremes"]
+__all__ = ["available", "sdf_extremes", "warm_up", "warm_up_in_background"]
 
 try:  # numba compiles on first use (cached on disk afterwards)
     import numba
@@ -158,3 +158,31 @@ def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.T
         return out_depth, None
     return out_depth, Candidates(torch.from_numpy(top_val).to(points.dtype).reshape(*lead, k),
                                  torch.from_numpy(idx).reshape(*lead, k))
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernel for the argument types the guidance passes.
+
+    The first call in a process loads numba's cached machine code and starts its thread
+    pool: ~0.3-0.5 s on the 2-core CPU, a third of a 16-grasp guided `effgrasp-sample`
+    at NFE 20 when it falls inside the sampling. A no-op without numba.
+    """
+    if not _NUMBA:
+        return
+    values = torch.zeros(2, 2, 2).numpy()
+    lower, upper = np.zeros(3), np.ones(3)
+    scale = np.ones(3)
+    # The guidance's float32 points, posed point-major: `sdf_extremes` passes them as a
+    # C-contiguous (N, B, 3) array (other dtypes and layouts load on first use).
+    points = np.zeros((4, 2, 3), dtype=np.float32)
+    _extremes(points, values, lower, upper, scale, 1, True)
+
+
+def warm_up_in_background():
+    """Start `warm_up` in a daemon thread, for callers with other set-up to do meanwhile
+    (loading a checkpoint and an object); returns the thread (join it before timing)."""
+    import threading
+
+    thread = threading.Thread(target=warm_up, name="effgrasp-kernel-warm-up", daemon=True)
+    thread.start()
+    return thread
