@@ -97,10 +97,15 @@ if _NUMBA:
         worst[g], worst_at[g] = w, at
 
     @numba.njit(parallel=True, cache=True)
-    def _extremes(points, values, lower, upper, scale, k, want_top):  # pragma: no cover - compiled
+    def _extremes(points, values, lower, upper, scale, k, want_top, skip_outside):  # pragma: no cover - compiled
         # points: (N, B, 3), how HandModel poses them (point-major). The loops follow that
         # memory order: a grasp's points lie B * 3 floats apart, and reading them grasp by
         # grasp missed the cache.
+        # skip_outside (the grid's boundary nodes are all >= 0): a point outside the box at
+        # distance d has sdf = (boundary interpolation >= 0) + d >= d > 0, so it cannot be
+        # the deepest, and once the Top-K is full it cannot enter it when d >= the K-th
+        # value: its 8-node read is skipped (a third of a near grasp's points, most of a
+        # random one's), with identical results.
         n, b = points.shape[0], points.shape[1]
         depth = np.zeros(b, dtype=np.float64)
         top_val = np.full((b, k), np.inf, dtype=np.float64)
@@ -113,6 +118,14 @@ if _NUMBA:
             g0, g1 = blk * block, min(b, (blk + 1) * block)
             for j in range(n):
                 for g in range(g0, g1):
+                    if skip_outside:
+                        px, py, pz = float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2])
+                        dx = max(lower[0] - px, 0.0, px - upper[0])
+                        dy = max(lower[1] - py, 0.0, py - upper[1])
+                        dz = max(lower[2] - pz, 0.0, pz - upper[2])
+                        if dx > 0.0 or dy > 0.0 or dz > 0.0:
+                            if not want_top or (filled[g] == k and np.sqrt(dx * dx + dy * dy + dz * dz) >= worst[g]):
+                                continue
                     v = _lookup(float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2]),
                                 values, lower, upper, scale)
                     if -v > depth[g]:
@@ -120,6 +133,14 @@ if _NUMBA:
                     if want_top and (filled[g] < k or abs(v) < worst[g]):
                         _keep(g, j, abs(v), top_val, top_idx, filled, worst, worst_at, k)
         return depth, top_val, top_idx
+
+
+def _boundary_nonnegative(values: np.ndarray) -> bool:
+    """Whether every node on the grid's six faces is >= 0 (the padded box lies outside the
+    object), which `_extremes`' skip of outside points relies on (six face minima: a few
+    microseconds on a 64^3 grid)."""
+    faces = (values[0], values[-1], values[:, 0], values[:, -1], values[:, :, 0], values[:, :, -1])
+    return bool(min(float(f.min()) for f in faces) >= 0.0)
 
 
 def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.Tensor, Candidates | None]:
@@ -152,7 +173,8 @@ def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.T
     numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
     # (N, B, 3) view: the posed points' own layout (a view of other layouts is read strided)
     array = flat.detach().transpose(0, 1).numpy()
-    depth, top_val, idx = _extremes(array, values, lower, upper, scale, k, top_k is not None)
+    depth, top_val, idx = _extremes(array, values, lower, upper, scale, k, top_k is not None,
+                                    _boundary_nonnegative(values))
     out_depth = torch.from_numpy(depth).to(points.dtype).reshape(lead)
     if top_k is None:
         return out_depth, None
@@ -175,7 +197,7 @@ def warm_up() -> None:
     # The guidance's float32 points, posed point-major: `sdf_extremes` passes them as a
     # C-contiguous (N, B, 3) array (other dtypes and layouts load on first use).
     points = np.zeros((4, 2, 3), dtype=np.float32)
-    _extremes(points, values, lower, upper, scale, 1, True)
+    _extremes(points, values, lower, upper, scale, 1, True, True)
 
 
 def warm_up_in_background():
