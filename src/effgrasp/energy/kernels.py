@@ -21,6 +21,8 @@ Without numba (it is a dependency, but may fail to import on exotic platforms),
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import torch
 
@@ -200,11 +202,9 @@ def warm_up() -> None:
     _extremes(points, values, lower, upper, scale, 1, True, True)
 
 
-def warm_up_in_background():
+def warm_up_in_background() -> threading.Thread:
     """Start `warm_up` in a daemon thread, for callers with other set-up to do meanwhile
     (loading a checkpoint and an object); returns the thread (join it before timing)."""
-    import threading
-
     thread = threading.Thread(target=warm_up, name="effgrasp-kernel-warm-up", daemon=True)
     thread.start()
     return thread
