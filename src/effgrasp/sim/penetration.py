@@ -161,26 +161,18 @@ class HandGeometry:
             hull's bounding sphere, or its box when `inside_only`).
         """
         depth = np.full(len(points), -np.inf)
+        # Pen (`inside_only`) transforms only the points in each hull's bounding sphere,
+        # found with one distance matrix for all hulls: most links of a grasp hold none of
+        # the object's points (Pen 15.5 -> 9.6 ms a grasp on the benchmark's mix).
         candidates = self._sphere_candidates(points, frames) if inside_only else None
+        everything = np.arange(len(points))
         for h, (i, normals, offsets, centre, radius, lo, hi) in enumerate(self._planes):
             if links is not None and i not in links:
                 continue
-            if candidates is not None:
-                # Transforming only the points in the hull's bounding sphere (one
-                # distance matrix for all hulls) instead of all of them: most links of a
-                # grasp hold none of the object's points (Pen cost 15 -> ~5 ms a grasp).
-                subset = candidates[h]
-                if len(subset) == 0:
-                    continue
-                local = (points[subset] - frames[i, :3, 3]) @ frames[i, :3, :3]
-                near = np.flatnonzero(np.all((local > lo) & (local < hi), axis=1))
-                if len(near) == 0:
-                    continue
-                d = -(local[near] @ normals.T + offsets).max(axis=1)
-                target = subset[near]
-                depth[target] = np.maximum(depth[target], d)
+            subset = everything if candidates is None else candidates[h]
+            if len(subset) == 0:
                 continue
-            local = (points - frames[i, :3, 3]) @ frames[i, :3, :3]
+            local = (points[subset] - frames[i, :3, 3]) @ frames[i, :3, :3]
             # Only points inside the hull's bounding sphere (box) can be inside the hull.
             if inside_only:
                 near = np.flatnonzero(np.all((local > lo) & (local < hi), axis=1))
@@ -190,7 +182,8 @@ class HandGeometry:
                 continue
             # Inside a convex polytope, the depth is the distance to the nearest face plane.
             d = -(local[near] @ normals.T + offsets).max(axis=1)
-            depth[near] = np.maximum(depth[near], d)
+            target = subset[near]
+            depth[target] = np.maximum(depth[target], d)
         for i, kind, rot, pos, size in self._prims:
             if links is not None and i not in links:
                 continue
