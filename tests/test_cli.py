@@ -156,3 +156,21 @@ def test_sample_an_open_textured_mesh_records_the_source(tmp_path, trained, monk
                                 tmp_path))
     assert summary["n"] == 2 and (tmp_path / "t.rrd").is_file()
     assert recorded["vertices"] == 24
+
+
+def test_sample_warms_the_kernel_only_for_the_guidance_that_calls_it() -> None:
+    """effgrasp-sample loads the compiled SDF kernel ahead only where sampling will call
+    it: energy-field guidance of the fused paper energy on the CPU."""
+    import functools
+
+    from effgrasp.cli.sample import _calls_kernel
+    from effgrasp.energy import PhysicsEnergy
+    from effgrasp.flow import EnergyFieldGuidance, GradientGuidance
+
+    eff = functools.partial(EnergyFieldGuidance)
+    assert _calls_kernel(eff, PhysicsEnergy(), "cpu")
+    assert not _calls_kernel(eff, PhysicsEnergy(), "cuda")
+    assert not _calls_kernel(eff, PhysicsEnergy(variant="original"), "cpu")
+    assert not _calls_kernel(eff, PhysicsEnergy(fused=False), "cpu")
+    assert not _calls_kernel(functools.partial(GradientGuidance), PhysicsEnergy(), "cpu")
+    assert not _calls_kernel(None, PhysicsEnergy(), "cpu")

@@ -123,6 +123,16 @@ def _check_guidance(factory) -> None:
         raise ConfigError(f"guidance: {one_line(exc)}") from exc
 
 
+def _calls_kernel(guidance, energy, device: str) -> bool:
+    """Whether sampling will call the compiled SDF kernel: energy-field guidance (the
+    gradient-free caller) of the paper energy with `fused`, on the CPU."""
+    from effgrasp.flow import EnergyFieldGuidance
+
+    func = getattr(guidance, "func", guidance)  # the config builds a functools.partial
+    return (isinstance(func, type) and issubclass(func, EnergyFieldGuidance) and device == "cpu"
+            and getattr(energy, "variant", None) == "eff" and bool(getattr(energy, "fused", False)))
+
+
 def sample(cfg: DictConfig) -> dict:
     """Sample `cfg.n` grasps per object; returns the summary written beside the grasp file.
 
@@ -143,7 +153,7 @@ def sample(cfg: DictConfig) -> dict:
     if guidance is not None:
         _check_guidance(guidance)
     warm = None
-    if guidance is not None and getattr(energy, "fused", False) and str(cfg.device) == "cpu":
+    if _calls_kernel(guidance, energy, str(cfg.device)):
         from effgrasp.energy import kernels
 
         # Overlaps the kernel's one-off load (~0.3-0.5 s) with the checkpoint's and the
