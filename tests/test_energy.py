@@ -345,12 +345,11 @@ def test_kernel_warm_up_loads_the_signature_the_guidance_calls(hand2048: ShadowH
     assert not thread.is_alive()
 
 
-def test_kernel_skip_of_outside_points_changes_nothing(hand2048: ShadowHand, mug: ObjectModel) -> None:
+def test_kernel_skip_of_outside_points_changes_nothing(hand2048: ShadowHand, mug: ObjectModel,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     """Points outside the grid's box are skipped once the Top-K is full and they cannot
     enter it; depth and Top-K must equal the kernel's full pass, and the skip must
     actually apply to these states (many points outside the box)."""
-    import numpy as np
-
     from effgrasp.energy import kernels
 
     h = _random_grasps(hand2048, (64,), seed=11)
@@ -358,16 +357,13 @@ def test_kernel_skip_of_outside_points_changes_nothing(hand2048: ShadowHand, mug
         pts = hand2048.point_sets(h).surface
     mug.sdf(pts[:1, :1])  # builds the grid
     grid = mug.sdf_grid
-    values = grid.values.numpy()
-    lower, upper = np.asarray(grid.lower, dtype=np.float64), np.asarray(grid.upper, dtype=np.float64)
-    res = np.array([values.shape[2], values.shape[1], values.shape[0]], dtype=np.float64)
-    scale = (res - 1.0) / (upper - lower)
-    array = pts.transpose(0, 1).numpy()
-    outside = ((pts < torch.as_tensor(lower, dtype=pts.dtype)) | (pts > torch.as_tensor(upper, dtype=pts.dtype))).any(-1)
-    assert float(outside.float().mean()) > 0.2
-    assert kernels._boundary_nonnegative(values)
-    full = kernels._extremes(array, values, lower, upper, scale, 20, True, False)
-    skip = kernels._extremes(array, values, lower, upper, scale, 20, True, True)
-    np.testing.assert_array_equal(full[0], skip[0])
-    np.testing.assert_array_equal(np.sort(full[1], axis=1), np.sort(skip[1], axis=1))
-    np.testing.assert_array_equal(np.sort(full[2], axis=1), np.sort(skip[2], axis=1))
+    lower = torch.as_tensor(grid.lower, dtype=pts.dtype)
+    upper = torch.as_tensor(grid.upper, dtype=pts.dtype)
+    assert float(((pts < lower) | (pts > upper)).any(-1).float().mean()) > 0.2
+    assert kernels._boundary_nonnegative(grid.values.numpy())
+    skip = kernels.sdf_extremes(pts, grid, 20)
+    monkeypatch.setattr(kernels, "_boundary_nonnegative", lambda values: False)
+    full = kernels.sdf_extremes(pts, grid, 20)
+    assert torch.equal(full[0], skip[0])
+    assert torch.equal(full[1].values, skip[1].values)
+    assert torch.equal(full[1].index, skip[1].index)

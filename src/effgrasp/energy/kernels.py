@@ -60,7 +60,8 @@ if _NUMBA:
         return i, f - i
 
     @numba.njit(cache=True, inline="always")
-    def _lookup(px, py, pz, values, lower, upper, scale):
+    def _interpolate(px, py, pz, values, lower, scale):
+        """Trilinear value at the box point nearest to p (align_corners, border padding)."""
         nz, ny, nx = values.shape
         ix, tx = _axis(px, lower[0], scale[0], nx)
         iy, ty = _axis(py, lower[1], scale[1], ny)
@@ -70,13 +71,17 @@ if _NUMBA:
         c01 = values[iz, jy, ix] * (1.0 - tx) + values[iz, jy, jx] * tx
         c10 = values[jz, iy, ix] * (1.0 - tx) + values[jz, iy, jx] * tx
         c11 = values[jz, jy, ix] * (1.0 - tx) + values[jz, jy, jx] * tx
-        v = (c00 * (1.0 - ty) + c01 * ty) * (1.0 - tz) + (c10 * (1.0 - ty) + c11 * ty) * tz
+        return (c00 * (1.0 - ty) + c01 * ty) * (1.0 - tz) + (c10 * (1.0 - ty) + c11 * ty) * tz
+
+    @numba.njit(cache=True, inline="always")
+    def _box_distance(px, py, pz, lower, upper):
+        """Distance from p to the grid's box (0 inside)."""
         dx = max(lower[0] - px, 0.0, px - upper[0])
         dy = max(lower[1] - py, 0.0, py - upper[1])
         dz = max(lower[2] - pz, 0.0, pz - upper[2])
         if dx > 0.0 or dy > 0.0 or dz > 0.0:
-            v += np.sqrt(dx * dx + dy * dy + dz * dz)
-        return v
+            return np.sqrt(dx * dx + dy * dy + dz * dz)
+        return 0.0
 
     @numba.njit(cache=True, inline="always")
     def _keep(g, j, a, top_val, top_idx, filled, worst, worst_at, k):
@@ -120,16 +125,14 @@ if _NUMBA:
             g0, g1 = blk * block, min(b, (blk + 1) * block)
             for j in range(n):
                 for g in range(g0, g1):
-                    if skip_outside:
-                        px, py, pz = float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2])
-                        dx = max(lower[0] - px, 0.0, px - upper[0])
-                        dy = max(lower[1] - py, 0.0, py - upper[1])
-                        dz = max(lower[2] - pz, 0.0, pz - upper[2])
-                        if dx > 0.0 or dy > 0.0 or dz > 0.0:
-                            if not want_top or (filled[g] == k and np.sqrt(dx * dx + dy * dy + dz * dz) >= worst[g]):
-                                continue
-                    v = _lookup(float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2]),
-                                values, lower, upper, scale)
+                    px, py, pz = float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2])
+                    # SDFGrid.__call__'s field: the interpolation plus the distance to the box.
+                    d = _box_distance(px, py, pz, lower, upper)
+                    if skip_outside and d > 0.0 and (not want_top or (filled[g] == k and d >= worst[g])):
+                        continue
+                    v = _interpolate(px, py, pz, values, lower, scale)
+                    if d > 0.0:
+                        v += d
                     if -v > depth[g]:
                         depth[g] = -v
                     if want_top and (filled[g] < k or abs(v) < worst[g]):
@@ -193,7 +196,7 @@ def warm_up() -> None:
     """
     if not _NUMBA:
         return
-    values = torch.zeros(2, 2, 2).numpy()
+    values = np.zeros((2, 2, 2), dtype=np.float32)
     lower, upper = np.zeros(3), np.ones(3)
     scale = np.ones(3)
     # The guidance's float32 points, posed point-major: `sdf_extremes` passes them as a
