@@ -98,6 +98,30 @@ def test_study_runs_resumes_and_reports(tmp_path, monkeypatch) -> None:
     assert "What we found: by hand." in body and body.count("## Study `ablation`") == 1
 
 
+def test_a_job_that_already_ran_under_another_name_is_not_rerun(tmp_path, monkeypatch) -> None:
+    """The sensitivity study's default settings (s = 30, tau = 0.05, every weight 0.4,
+    K = 64, ...) compose one and the same job, and the main study's vanilla flow row is
+    the ablation's line (a): each runs once, the other names take its record."""
+    sens = {c.name: runner.run_digest(c, TINY) for c in cells_of("sensitivity")}
+    defaults = {n for n, d in sens.items() if d == sens["scale_30"]}
+    assert defaults == {"scale_30", "tau_0.05", "w_erf_0.4", "w_spf_0.4", "w_srf_0.4", "K_64", "sigma_local_0.05",
+                        "hand_points_2048"}
+    assert sens["scale_10"] != sens["scale_30"] and sens["K_32"] != sens["K_64"]
+    logs, results = tmp_path / "logs", tmp_path / "results"
+    first = run_study("ablation", TINY, logs, results, only=["line_a"], progress=False)[0]
+
+    def no_rerun(*args, **kwargs):
+        raise AssertionError("a job that already ran was recomputed")
+
+    monkeypatch.setattr(runner, "_run_cell", no_rerun)
+    (flow,) = run_study("main", TINY, logs, results, only=["flow"], progress=False)
+    assert flow["same_run_as"] == "ablation/line_a" and flow["study"] == "main" and flow["cell"] == "flow"
+    assert flow["per_object"] == first["per_object"] and flow["grasps"] == first["grasps"]
+    assert json.loads((results / "main_cells.json").read_text())[0]["cell"] == "flow"
+    with pytest.raises(AssertionError, match="recomputed"):  # another job (the DDPM model) still runs
+        run_study("main", TINY, logs, results, only=["ddpm"], progress=False)
+
+
 def test_missing_checkpoint_and_unknown_cell_are_named(tmp_path) -> None:
     opts = StudyOptions(objects=1, grasps=2, nfe=2, ddpm_ckpt=str(tmp_path / "none.ckpt"))
     with pytest.raises(FileNotFoundError, match=r"ddpm checkpoint .*none\.ckpt does not exist"):

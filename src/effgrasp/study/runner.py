@@ -3,7 +3,10 @@
 Each cell runs `effgrasp.cli.sample.sample` (the `effgrasp-sample` job) with the cell's
 overrides, into `<logs>/<study>/<cell>-<key>/` (grasps, metrics JSON, summary). Its
 record, `cell.json`, is written last and atomically: a cell with a record is finished
-and is never recomputed; an interrupted one starts again from scratch. After every
+and is never recomputed; an interrupted one starts again from scratch. A cell whose
+job, as Hydra composes it, is one that already ran under another name (the sensitivity
+study's defaults, s = 30 and tau = 0.05 and every weight 0.4; the main study's vanilla
+flow row and the ablation's line a) takes that record (`same_run_as`). After every
 cell the study's table `<results>/<study>_cells.csv` and `.json` are rewritten from the
 records, each row with its command, seed, commit and machine.
 """
@@ -22,9 +25,9 @@ from typing import Any
 
 from ..atomic import atomic_write_bytes, atomic_write_json
 from ..errors import ConfigError
-from .cells import Cell, StudyOptions, cells_of
+from .cells import Cell, StudyOptions, cells_of, file_digest
 
-__all__ = ["cell_dir", "load_records", "run_study", "write_table", "TABLE_COLUMNS"]
+__all__ = ["cell_dir", "load_records", "run_digest", "run_study", "write_table", "TABLE_COLUMNS"]
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -67,6 +70,56 @@ def _compose(overrides: list[str]):
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="effgrasp-study"):
         return compose(config_name="sample", overrides=overrides)
+
+
+def _numbers_as_floats(value: Any) -> Any:
+    """`guidance.scale=30` composes an int where the default is 30.0: the same job."""
+    if isinstance(value, dict):
+        return {k: _numbers_as_floats(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_numbers_as_floats(v) for v in value]
+    if isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def run_digest(cell: Cell, options: StudyOptions) -> str:
+    """A hash of the `effgrasp-sample` job a cell runs, as Hydra composes it (`out=`
+    aside), with the checkpoint's content: cells that set a parameter to its default
+    (`guidance.scale=30` and `guidance.tau=0.05` in the sensitivity study) run the very
+    same job, and share one run."""
+    import hashlib
+
+    from omegaconf import OmegaConf
+
+    # unresolved: `out` and the run directory interpolate Hydra's runtime, which a compose lacks
+    cfg = OmegaConf.to_container(_compose(cell.sample_overrides(options)), resolve=False)
+    cfg.pop("out", None)
+    cfg.pop("hydra", None)
+    blob = json.dumps({"job": _numbers_as_floats(cfg), "weights": file_digest(options.checkpoint(cell.model)),
+                       "objects": cell.objects}, sort_keys=True, default=str)
+    return hashlib.sha1(blob.encode()).hexdigest()[:12]
+
+
+def _finished_runs(logs: Path, options: StudyOptions) -> dict[str, Path]:
+    """{run digest: cell.json} of every finished cell of every study under `options`
+    (one compose per finished cell, ~0.2 s each)."""
+    from .cells import STUDIES
+
+    out: dict[str, Path] = {}
+    for study in STUDIES:
+        for cell in cells_of(study):
+            path = cell_dir(logs, cell, options) / "cell.json"
+            if path.is_file():
+                out.setdefault(run_digest(cell, options), path)
+    return out
+
+
+def _reused(cell: Cell, options: StudyOptions, source: dict) -> dict:
+    """`source`'s record (a finished cell that ran the same job) under `cell`'s name."""
+    return {**source, "study": cell.study, "cell": cell.name, "label": cell.label, "model": cell.model,
+            "params": cell.params, "overrides": list(cell.overrides), "key": cell.key(options),
+            "same_run_as": source.get("same_run_as") or f"{source['study']}/{source['cell']}"}
 
 
 def _row(record: dict) -> dict[str, Any]:
@@ -176,10 +229,17 @@ def run_study(study: str, options: StudyOptions, logs: Path, results: Path, only
         from .objects import write_objects_file
 
         write_objects_file(options.real_objects_file)
+    ran = _finished_runs(logs, options) if todo else {}
     for cell in tqdm(todo, desc=study, unit="cell", disable=not progress):
         directory = cell_dir(logs, cell, options)
-        record = _run_cell(cell, options, directory)
+        digest = run_digest(cell, options)
+        if digest in ran:  # the same job already ran under another name: its result, not a rerun
+            record = _reused(cell, options, json.loads(ran[digest].read_text()))
+            directory.mkdir(parents=True, exist_ok=True)
+        else:
+            record = _run_cell(cell, options, directory)
         atomic_write_json(directory / "cell.json", record)
+        ran.setdefault(digest, directory / "cell.json")
         write_table(results, study, load_records(logs, study, options))
     records = load_records(logs, study, options)
     write_table(results, study, records)
