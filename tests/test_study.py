@@ -98,7 +98,7 @@ def test_study_runs_resumes_and_reports(tmp_path, monkeypatch) -> None:
     assert "What we found: by hand." in body and body.count("## Study `ablation`") == 1
 
 
-def test_a_job_that_already_ran_under_another_name_is_not_rerun(tmp_path, monkeypatch) -> None:
+def test_a_job_that_already_ran_under_another_name_is_not_rerun(tmp_path, monkeypatch, capsys) -> None:
     """The sensitivity study's default settings (s = 30, tau = 0.05, every weight 0.4,
     K = 64, ...) compose one and the same job, and the main study's vanilla flow row is
     the ablation's line (a): each runs once, the other names take its record."""
@@ -114,6 +114,9 @@ def test_a_job_that_already_ran_under_another_name_is_not_rerun(tmp_path, monkey
         raise AssertionError("a job that already ran was recomputed")
 
     monkeypatch.setattr(runner, "_run_cell", no_rerun)
+    run_study("main", TINY, logs, results, only=["flow", "ddpm"], dry_run=True, progress=False)
+    plan = capsys.readouterr().out
+    assert "flow: the same job as ablation/line_a," in plan and "ddpm: effgrasp-sample" in plan
     (flow,) = run_study("main", TINY, logs, results, only=["flow"], progress=False)
     assert flow["same_run_as"] == "ablation/line_a" and flow["study"] == "main" and flow["cell"] == "flow"
     assert flow["per_object"] == first["per_object"] and flow["grasps"] == first["grasps"]

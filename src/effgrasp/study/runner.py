@@ -216,8 +216,16 @@ def run_study(study: str, options: StudyOptions, logs: Path, results: Path, only
           f"({options.objects} objects x {options.grasps} grasps, NFE {options.nfe}, engine {options.engine})",
           flush=True)
     if dry_run:
+        # a cell's directory is <study>/<name>-<key>
+        ran = {d: f"{p.parent.parent.name}/{p.parent.name.rsplit('-', 1)[0]}"
+               for d, p in _finished_runs(logs, options).items()}
         for cell in todo:
-            print(f"  {cell.name}: effgrasp-sample {' '.join(cell.sample_overrides(options))}")
+            digest = run_digest(cell, options)
+            if digest in ran:
+                print(f"  {cell.name}: the same job as {ran[digest]}, whose result it takes")
+            else:
+                print(f"  {cell.name}: effgrasp-sample {' '.join(cell.sample_overrides(options))}")
+                ran[digest] = f"{study}/{cell.name}"
         return load_records(logs, study, options)
     for model in sorted({c.model for c in todo}):
         ckpt = Path(options.checkpoint(model))
