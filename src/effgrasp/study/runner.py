@@ -101,17 +101,16 @@ def run_digest(cell: Cell, options: StudyOptions) -> str:
     return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
 
-def _finished_runs(logs: Path, options: StudyOptions) -> dict[str, Path]:
-    """{run digest: cell.json} of every finished cell of every study under `options`
-    (one compose per finished cell, ~0.2 s each)."""
+def _finished_runs(logs: Path, options: StudyOptions) -> dict[str, Cell]:
+    """{run digest: cell} of every finished cell of every study under `options` (one
+    compose per finished cell, ~0.2 s each)."""
     from .cells import STUDIES
 
-    out: dict[str, Path] = {}
+    out: dict[str, Cell] = {}
     for study in STUDIES:
         for cell in cells_of(study):
-            path = cell_dir(logs, cell, options) / "cell.json"
-            if path.is_file():
-                out.setdefault(run_digest(cell, options), path)
+            if (cell_dir(logs, cell, options) / "cell.json").is_file():
+                out.setdefault(run_digest(cell, options), cell)
     return out
 
 
@@ -216,16 +215,14 @@ def run_study(study: str, options: StudyOptions, logs: Path, results: Path, only
           f"({options.objects} objects x {options.grasps} grasps, NFE {options.nfe}, engine {options.engine})",
           flush=True)
     if dry_run:
-        # a cell's directory is <study>/<name>-<key>
-        ran = {d: f"{p.parent.parent.name}/{p.parent.name.rsplit('-', 1)[0]}"
-               for d, p in _finished_runs(logs, options).items()}
+        ran = _finished_runs(logs, options)
         for cell in todo:
             digest = run_digest(cell, options)
             if digest in ran:
-                print(f"  {cell.name}: the same job as {ran[digest]}, whose result it takes")
+                print(f"  {cell.name}: the same job as {ran[digest].study}/{ran[digest].name}, whose result it takes")
             else:
                 print(f"  {cell.name}: effgrasp-sample {' '.join(cell.sample_overrides(options))}")
-                ran[digest] = f"{study}/{cell.name}"
+                ran[digest] = cell
         return load_records(logs, study, options)
     for model in sorted({c.model for c in todo}):
         ckpt = Path(options.checkpoint(model))
@@ -242,12 +239,13 @@ def run_study(study: str, options: StudyOptions, logs: Path, results: Path, only
         directory = cell_dir(logs, cell, options)
         digest = run_digest(cell, options)
         if digest in ran:  # the same job already ran under another name: its result, not a rerun
-            record = _reused(cell, options, json.loads(ran[digest].read_text()))
+            source = cell_dir(logs, ran[digest], options) / "cell.json"
+            record = _reused(cell, options, json.loads(source.read_text()))
             directory.mkdir(parents=True, exist_ok=True)
         else:
             record = _run_cell(cell, options, directory)
         atomic_write_json(directory / "cell.json", record)
-        ran.setdefault(digest, directory / "cell.json")
+        ran.setdefault(digest, cell)
         write_table(results, study, load_records(logs, study, options))
     records = load_records(logs, study, options)
     write_table(results, study, records)
