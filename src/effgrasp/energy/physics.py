@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from ..errors import ConfigError
-from . import kernels, terms
+from . import kernels, original_kernel, terms
 from .cull import SLACK, culled_surface_sdf, grid_error, points_below
 
 __all__ = ["EnergyTerms", "PhysicsEnergy", "VARIANTS"]
@@ -91,7 +91,11 @@ class PhysicsEnergy:
         fused: gradient-free CPU calls of the paper forms (energy-field guidance) use
             the compiled one-pass kernel `effgrasp.energy.kernels` (same terms within
             float rounding; SPF within 0.1 mm where a Top-K near-tie flips) instead of
-            the culled torch lookups. False: always the torch path.
+            the culled torch lookups; CPU calls of the original forms on at least
+            `original_kernel.MIN_QUERIES` hand points search the nearest cloud points
+            with `effgrasp.energy.original_kernel` (exact; it skips only points that
+            cannot change a term) instead of SciPy's k-d tree over every point. False:
+            always the torch path and SciPy's tree.
 
     Raises:
         ConfigError: unknown variant, a negative or non-finite weight, non-positive
@@ -174,11 +178,23 @@ class PhysicsEnergy:
         reach = self._original_reach(hand, obj)
         rows, idx = points_below(obj, hand, pts, reach)
         surface = pts.surface.reshape(-1, pts.surface.shape[-2], 3)
+        p = surface[rows, idx]
+        near = terms.nearest_point_distance(p, obj_points)[1] if rows.numel() else rows
+        return self._original_scatter(obj, surface, rows, p, near, obj_points, zero)
+
+    def _original_scatter(self, obj, surface: torch.Tensor, rows: torch.Tensor, p: torch.Tensor,
+                          near: torch.Tensor, obj_points: torch.Tensor, zero: torch.Tensor):
+        """DGA's ERF and SPF of grasps from some of their hand points and those points'
+        nearest cloud points (the other points count in neither term).
+
+        Args:
+            surface: (G, N, 3) hand points of the G grasps; rows: (M,) grasp of each
+                point taken; p: (M, 3) those points; near: (M,) their nearest cloud point.
+        """
         erf = torch.zeros(surface.shape[0], dtype=zero.dtype, device=zero.device)
         spf = erf
         if rows.numel():
-            p = surface[rows, idx]
-            dist, near = terms.nearest_point_distance(p, obj_points)
+            dist = torch.linalg.vector_norm(p - obj_points[near], dim=-1)
             if self.use_erf:
                 normals = obj.normals.to(p)
                 signed = ((p - obj_points[near]) * normals[near]).sum(-1)
@@ -190,6 +206,27 @@ class PhysicsEnergy:
                 spf = total / (count + 1e-5)
         shape = zero.shape
         return (erf.reshape(shape) if self.use_erf else zero), (spf.reshape(shape) if self.use_spf else zero)
+
+    def _use_original_kernel(self, obj, surface: torch.Tensor) -> bool:
+        """CPU calls of the original forms on many points search with the compiled index."""
+        return (self.fused and surface.device.type == "cpu" and kernels.available()
+                and surface[..., 0].numel() >= original_kernel.MIN_QUERIES
+                and getattr(obj, "normals", None) is not None)
+
+    def _original_compiled(self, obj, surface: torch.Tensor, obj_points: torch.Tensor, zero: torch.Tensor):
+        """DGA's ERF and SPF through `original_kernel`: in the kernel without autograd;
+        with it, the kernel's nearest points and torch's distances (same values, and the
+        gradients of the search over every point: a skipped point adds nothing)."""
+        index = original_kernel.cloud_index(obj.points, obj.normals)
+        if not (torch.is_grad_enabled() and surface.requires_grad):
+            erf, spf = original_kernel.original_terms(surface, index, self.spf_threshold, self.use_erf, self.use_spf)
+            return ((erf.reshape(zero.shape) if self.use_erf else zero),
+                    (spf.reshape(zero.shape) if self.use_spf else zero))
+        found = original_kernel.nearest_or_skip(surface, index, self.spf_threshold, self.use_erf, self.use_spf)
+        flat = surface.reshape(-1, surface.shape[-2], 3)
+        rows, cols = (found.reshape(flat.shape[:2]) >= 0).nonzero(as_tuple=True)
+        near = found.reshape(flat.shape[:2])[rows, cols]
+        return self._original_scatter(obj, flat, rows, flat[rows, cols], near, obj_points, zero)
 
     def _use_kernel(self, obj, h: torch.Tensor) -> bool:
         """The fused kernel serves gradient-free CPU calls of the paper forms on a grid SDF
@@ -253,6 +290,8 @@ class PhysicsEnergy:
         else:
             if (self.use_erf or self.use_spf) and self._original_reach(hand, obj) is not None:
                 erf, spf = self._original_culled(hand, obj, pts, obj_points, zero)
+            elif (self.use_erf or self.use_spf) and self._use_original_kernel(obj, pts.surface):
+                erf, spf = self._original_compiled(obj, pts.surface, obj_points, zero)
             elif self.use_erf or self.use_spf:  # one nearest-point search for both terms
                 dist, near = terms.nearest_point_distance(pts.surface, obj_points)
                 if self.use_erf:

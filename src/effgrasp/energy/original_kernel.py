@@ -1,0 +1,425 @@
+"""A compiled CPU path for DGA's original ERF and SPF (issue 12, item 3).
+
+DGA's forms need every hand point's nearest object-cloud point: its distance (SPF) and
+its normal, whose sign says whether the point is inside (ERF). Through SciPy's k-d tree
+that search was the whole cost of the `original` variant, 18-25x the paper variant's.
+This kernel gives the same nearest points (exact, ties aside) and skips, exactly, the
+points that cannot change either term:
+
+- **a compiled k-d tree** (numba; tight boxes, leaves of 8 points), searched point by
+  point within a grasp and started from the previous point's nearest point: a hand's
+  consecutive surface points lie millimetres apart, so the first guess is nearly the
+  answer and prunes most of the tree;
+- **a far-field grid** (48^3 cells over the cloud's box padded by 25 cm). Per cell V
+  (centre c, half-diagonal h) it stores a lower bound on the cloud distance of every
+  point of V, d_min(c) - h, and whether every cloud point that can be nearest to a
+  point of V (|x - c| <= d_min(c) + 2 h, by the triangle inequality) has V on the outer
+  side of its tangent plane: min over V of (p - x) . n_x >= 0. A point in a cell whose
+  bound is >= the SPF threshold counts in no SPF, and one in a "sign-safe" cell has
+  DGA's penetration 0; a point in a cell that is both is not searched at all. Points
+  outside the grid are searched.
+
+Both bounds are exact (no tolerance): the terms equal the k-d tree path's to float64
+rounding; only a tie between two equally near cloud points can pick the other one.
+Building the index costs ~0.1-0.3 s per cloud on 2 cores (cached per cloud, like the
+SciPy tree), so `PhysicsEnergy` takes it for calls of at least `MIN_QUERIES` points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from . import kernels
+
+__all__ = ["CloudIndex", "MIN_QUERIES", "cloud_index", "nearest_or_skip", "original_terms"]
+
+#: calls with fewer hand points than this keep the SciPy search (building an index would
+#: cost more than it saves).
+MIN_QUERIES = 1 << 16
+#: cell fields: cells per axis, and padding around the cloud's box, metres. The near
+#: field's cells (~3 mm on a 10 cm object) keep candidate lists of up to `MAX_CANDIDATES`
+#: points; the far field only skips.
+NEAR_CELLS, NEAR_PADDING = 48, 0.05
+FAR_CELLS, FAR_PADDING = 32, 0.25
+MAX_CANDIDATES = 48
+#: leaf size of the k-d tree (4-16 measured within 15 %; 8 fastest on near states).
+LEAF_SIZE = 8
+
+numba = kernels.numba
+
+
+@dataclass(frozen=True)
+class CellField:
+    """One grid of cells over a box around the cloud, with what each cell allows.
+
+    Attributes:
+        lo: (3,) lower corner, m; size: (3,) cell size, m.
+        bound: (C, C, C) lower bound of the cloud distance of every point in the cell, m.
+        sign_safe: (C, C, C) bool: DGA's penetration is 0 for every point in the cell.
+        offsets: (C^3 + 1,) int64 start of each cell's candidate list in `candidates`;
+            an empty list means "search the tree".
+        candidates: (L,) int64 leaf-order cloud points that can be nearest to a point of
+            the cell (every one of them: the list is exact).
+    """
+
+    lo: np.ndarray
+    size: np.ndarray
+    bound: np.ndarray
+    sign_safe: np.ndarray
+    offsets: np.ndarray
+    candidates: np.ndarray
+
+
+@dataclass(frozen=True)
+class CloudIndex:
+    """A cloud's k-d tree and two cell fields, as the kernels read them (float64, C order).
+
+    Attributes:
+        points: (P, 3) cloud points in leaf order.
+        normals: (P, 3) their outward unit normals.
+        order: (P,) int64 original index of each leaf-ordered point.
+        node_lo, node_hi: (M, 3) tight box of each tree node.
+        left, right: (M,) child nodes (-1 at a leaf).
+        start, end: (M,) a leaf's range in `points`.
+        near: the fine field over the cloud's box padded by `NEAR_PADDING`, with
+            candidate lists.
+        far: the coarse field over the box padded by `FAR_PADDING`, without lists.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    order: np.ndarray
+    node_lo: np.ndarray
+    node_hi: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
+    near: CellField
+    far: CellField
+
+
+def _build_tree(points: np.ndarray, leaf_size: int):
+    """Median-split k-d tree (longest axis) with tight node boxes; leaf order of the points."""
+    lo, hi, left, right, start, end, leaves = [], [], [], [], [], [], []
+
+    def node(idx: np.ndarray) -> int:
+        at = len(lo)
+        sub = points[idx]
+        lo.append(sub.min(axis=0))
+        hi.append(sub.max(axis=0))
+        left.append(-1)
+        right.append(-1)
+        start.append(len(leaves))
+        end.append(len(leaves))
+        if len(idx) <= leaf_size:
+            leaves.extend(idx.tolist())
+            end[at] = len(leaves)
+            return at
+        axis = int(np.argmax(hi[at] - lo[at]))
+        split = np.argsort(sub[:, axis], kind="stable")
+        half = len(idx) // 2
+        left[at] = node(idx[split[:half]])
+        right[at] = node(idx[split[half:]])
+        return at
+
+    node(np.arange(points.shape[0]))
+    as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
+    return (np.asarray(leaves, dtype=np.int64), np.asarray(lo), np.asarray(hi), as_int(left), as_int(right),
+            as_int(start), as_int(end))
+
+
+if kernels.available():
+
+    @numba.njit(cache=True, inline="always")
+    def _box_distance2(qx, qy, qz, lo, hi, n):
+        d = 0.0
+        t = max(lo[n, 0] - qx, qx - hi[n, 0], 0.0)
+        d += t * t
+        t = max(lo[n, 1] - qy, qy - hi[n, 1], 0.0)
+        d += t * t
+        t = max(lo[n, 2] - qz, qz - hi[n, 2], 0.0)
+        d += t * t
+        return d
+
+    @numba.njit(cache=True, inline="always")
+    def _nearest(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d):
+        """Exact nearest cloud point (leaf order) and its squared distance, from `guess`."""
+        dx, dy, dz = pts[guess, 0] - qx, pts[guess, 1] - qy, pts[guess, 2] - qz
+        best, at = dx * dx + dy * dy + dz * dz, guess
+        stack[0], stack_d[0], top = 0, 0.0, 1
+        while top > 0:
+            top -= 1
+            node = stack[top]
+            if stack_d[top] >= best:
+                continue
+            a = left[node]
+            if a < 0:
+                for i in range(start[node], end[node]):
+                    dx, dy, dz = pts[i, 0] - qx, pts[i, 1] - qy, pts[i, 2] - qz
+                    d = dx * dx + dy * dy + dz * dz
+                    if d < best:
+                        best, at = d, i
+                continue
+            b = right[node]
+            da = _box_distance2(qx, qy, qz, lo, hi, a)
+            db = _box_distance2(qx, qy, qz, lo, hi, b)
+            if da > db:  # push the farther child first: the nearer one is searched first
+                a, b, da, db = b, a, db, da
+            if db < best:
+                stack[top], stack_d[top] = b, db
+                top += 1
+            if da < best:
+                stack[top], stack_d[top] = a, da
+                top += 1
+        return at, best
+
+    @numba.njit(cache=True, inline="always")
+    def _cell(qx, qy, qz, lo, size, cells):
+        """Flat index of the cell holding the point, or -1 outside the field."""
+        ix = int(np.floor((qx - lo[0]) / size[0]))
+        iy = int(np.floor((qy - lo[1]) / size[1]))
+        iz = int(np.floor((qz - lo[2]) / size[2]))
+        if 0 <= ix < cells and 0 <= iy < cells and 0 <= iz < cells:
+            return (ix * cells + iy) * cells + iz
+        return -1
+
+    @numba.njit(parallel=True, cache=True)
+    def _terms(points, pts, nrm, lo, hi, left, right, start, end,
+               near_lo, near_size, near_bound, near_safe, near_offsets, near_candidates,
+               far_lo, far_size, far_bound, far_safe,
+               threshold, want_erf, want_spf, want_index):  # pragma: no cover - compiled
+        # points: (N, B, 3) point-major, as HandModel poses them; blocks of grasps keep the
+        # reads in memory order while each grasp walks its points in order (warm start).
+        n, b = points.shape[0], points.shape[1]
+        near_cells, far_cells = near_bound.shape[0], far_bound.shape[0]
+        near_bound_flat, near_safe_flat = near_bound.ravel(), near_safe.ravel()
+        far_bound_flat, far_safe_flat = far_bound.ravel(), far_safe.ravel()
+        erf = np.zeros(b, dtype=np.float64)
+        total = np.zeros(b, dtype=np.float64)
+        count = np.zeros(b, dtype=np.float64)
+        index = np.full((b, n) if want_index else (1, 1), -1, dtype=np.int64)
+        block = 16
+        for blk in numba.prange((b + block - 1) // block):
+            g0, g1 = blk * block, min(b, (blk + 1) * block)
+            guess = np.zeros(g1 - g0, dtype=np.int64)
+            stack = np.empty(128, dtype=np.int64)
+            stack_d = np.empty(128, dtype=np.float64)
+            for j in range(n):
+                for g in range(g0, g1):
+                    qx, qy, qz = float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2])
+                    listed = False
+                    c = _cell(qx, qy, qz, near_lo, near_size, near_cells)
+                    if c >= 0:
+                        if (not want_spf or near_bound_flat[c] >= threshold) and (not want_erf or near_safe_flat[c]):
+                            continue
+                        listed = near_offsets[c + 1] > near_offsets[c]
+                    else:
+                        c = _cell(qx, qy, qz, far_lo, far_size, far_cells)
+                        if c >= 0 and (not want_spf or far_bound_flat[c] >= threshold) and (
+                                not want_erf or far_safe_flat[c]):
+                            continue
+                    if listed:  # every point that can be nearest is in the cell's list
+                        at, d2 = -1, np.inf
+                        for k in range(near_offsets[c], near_offsets[c + 1]):
+                            i = near_candidates[k]
+                            dx, dy, dz = pts[i, 0] - qx, pts[i, 1] - qy, pts[i, 2] - qz
+                            d = dx * dx + dy * dy + dz * dz
+                            if d < d2:
+                                at, d2 = i, d
+                    else:
+                        at, d2 = _nearest(qx, qy, qz, guess[g - g0], pts, lo, hi, left, right, start, end,
+                                          stack, stack_d)
+                    guess[g - g0] = at
+                    if want_index:
+                        index[g, j] = at
+                    if want_erf:
+                        signed = (qx - pts[at, 0]) * nrm[at, 0] + (qy - pts[at, 1]) * nrm[at, 1] + \
+                            (qz - pts[at, 2]) * nrm[at, 2]
+                        if -signed > erf[g]:
+                            erf[g] = -signed
+                    if want_spf:
+                        d = np.sqrt(d2)
+                        if d < threshold:
+                            total[g] += d
+                            count[g] += 1.0
+        return erf, total, count, index
+
+    @numba.njit(cache=True, inline="always")
+    def _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, reach2, sx, sy, sz, s2, e0, e1, e2):
+        """Whether cloud point i can be the nearest of some point of the cell (centre c,
+        half-extents e), given s, the cloud point nearest to c (branch-free: vectorises)."""
+        dx, dy, dz = X[i] - cx, Y[i] - cy, Z[i] - cz
+        # Farther from every point of the cell than s is (triangle inequality) ...
+        near = dx * dx + dy * dy + dz * dz <= reach2
+        # ... or the whole cell on s's side of the bisector of x and s: |p - x|^2 <=
+        # |p - s|^2 iff 2 p . (s - x) <= |s|^2 - |x|^2, whose minimum over the cell is at
+        # its centre less the half-extents times |s - x| per axis.
+        u0, u1, u2 = sx - X[i], sy - Y[i], sz - Z[i]
+        lowest = cx * u0 + cy * u1 + cz * u2 - (e0 * abs(u0) + e1 * abs(u1) + e2 * abs(u2))
+        return near & (lowest <= 0.5 * (s2 - SQ[i]) + 1e-12)
+
+    @numba.njit(parallel=True, cache=True)
+    def _field(X, Y, Z, NX, NY, NZ, SQ, ids, lo, size, cells, nearest, nearest_at, cap):  # pragma: no cover
+        # X..SQ: the cloud as columns sorted by x (SQ = |x|^2), ids: each one's leaf-order
+        # index; nearest, nearest_at: (C^3,) distance from each cell centre to the cloud
+        # and the sorted position of the point there (flat x-major order). Returns per
+        # cell the distance bound, the sign flag, and the number of candidates with the
+        # first `cap` of them (leaf order).
+        e0, e1, e2 = 0.5 * size[0], 0.5 * size[1], 0.5 * size[2]
+        h = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        total = cells * cells * cells
+        bound = np.empty(total, dtype=np.float64)
+        safe = np.zeros(total, dtype=np.bool_)
+        found = np.zeros(total, dtype=np.int64)
+        listed = np.empty((total if cap > 0 else 1, max(cap, 1)), dtype=np.int64)
+        for c in numba.prange(total):
+            ix, rest = c // (cells * cells), c % (cells * cells)
+            iy, iz = rest // cells, rest % cells
+            cx = lo[0] + (ix + 0.5) * size[0]
+            cy = lo[1] + (iy + 0.5) * size[1]
+            cz = lo[2] + (iz + 0.5) * size[2]
+            dmin = nearest[c]
+            bound[c] = dmin - h
+            reach = dmin + 2.0 * h
+            reach2 = reach * reach
+            s = nearest_at[c]
+            sx, sy, sz, s2 = X[s], Y[s], Z[s], SQ[s]
+            count, bad = 0, 0
+            # Over every point, branch-free, so that it vectorises (a loop over the x-range
+            # within reach, found by bisection, measured 2.7x slower on far cells).
+            for i in range(X.shape[0]):
+                may = _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, reach2, sx, sy, sz, s2, e0, e1, e2)
+                # min over the cell of (p - x) . n < 0: DGA's sign may call a point inside
+                dx, dy, dz = X[i] - cx, Y[i] - cy, Z[i] - cz
+                behind = -(dx * NX[i] + dy * NY[i] + dz * NZ[i]) - (
+                    e0 * abs(NX[i]) + e1 * abs(NY[i]) + e2 * abs(NZ[i])) < 0.0
+                count += may
+                bad += may & behind
+            safe[c] = dmin - h > 0.0 and bad == 0  # a cell touching the cloud is never safe
+            found[c] = count
+            if cap > 0 and count <= cap:
+                m = 0
+                # few candidates: only the x-range within reach is read
+                first = np.searchsorted(X, cx - reach)
+                last = np.searchsorted(X, cx + reach, side="right")
+                for i in range(first, last):
+                    if _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, reach2, sx, sy, sz, s2, e0, e1, e2):
+                        listed[c, m] = ids[i]
+                        m += 1
+        return bound, safe, found, listed
+
+
+def _cell_field(points: np.ndarray, normals: np.ndarray, padding: float, cells: int, cap: int) -> CellField:
+    """The field over `points`' box padded by `padding`, `cells` per axis, lists up to `cap`."""
+    from scipy.spatial import cKDTree
+
+    lo = points.min(axis=0) - padding
+    size = (points.max(axis=0) + padding - lo) / cells
+    axis = [lo[a] + (np.arange(cells) + 0.5) * size[a] for a in range(3)]
+    centres = np.stack(np.meshgrid(*axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    by_x = np.argsort(points[:, 0], kind="stable")
+    sorted_points, sorted_normals = points[by_x], normals[by_x]
+    nearest, at = cKDTree(sorted_points).query(centres, k=1, workers=-1)
+    columns = [np.ascontiguousarray(a) for a in (*sorted_points.T, *sorted_normals.T)]
+    bound, safe, found, listed = _field(*columns, np.einsum("ij,ij->i", sorted_points, sorted_points),
+                                        by_x.astype(np.int64), lo, size, cells, np.ascontiguousarray(nearest),
+                                        np.ascontiguousarray(at, dtype=np.int64), cap)
+    counts = np.where(found <= cap, found, 0) if cap > 0 else np.zeros_like(found)
+    offsets = np.zeros(found.shape[0] + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    candidates = listed[np.arange(max(cap, 1))[None, :] < counts[:, None]] if cap > 0 else np.zeros(0, np.int64)
+    shape = (cells, cells, cells)
+    return CellField(lo, size, bound.reshape(shape), safe.reshape(shape), offsets, np.ascontiguousarray(candidates))
+
+
+def _build(points: np.ndarray, normals: np.ndarray) -> CloudIndex:
+    order, lo, hi, left, right, start, end = _build_tree(points, LEAF_SIZE)
+    # Fields over the leaf-ordered cloud, so candidate lists index the kernels' arrays.
+    pts, nrm = np.ascontiguousarray(points[order]), np.ascontiguousarray(normals[order])
+    near = _cell_field(pts, nrm, NEAR_PADDING, NEAR_CELLS, MAX_CANDIDATES)
+    far = _cell_field(pts, nrm, FAR_PADDING, FAR_CELLS, 0)
+    return CloudIndex(pts, nrm, order, np.ascontiguousarray(lo), np.ascontiguousarray(hi), left, right, start, end,
+                      near, far)
+
+
+_INDEXES: dict[tuple, tuple[torch.Tensor, torch.Tensor, CloudIndex]] = {}
+
+
+def cloud_index(points: torch.Tensor, normals: torch.Tensor) -> CloudIndex:
+    """The index of a cloud, built once and kept for the guidance's many calls on it.
+
+    Keyed like `objects.surface`'s k-d trees: both tensors' storage, version counter and
+    shape; the entry holds the tensors, so their storage cannot be reused by another cloud
+    while it lives.
+
+    Args:
+        points: (P, 3) object cloud; normals: (P, 3) its outward unit normals.
+    """
+    if not kernels.available():
+        raise RuntimeError("effgrasp.energy.original_kernel needs numba")
+    key = tuple((t.data_ptr(), t._version, tuple(t.shape), str(t.dtype), str(t.device)) for t in (points, normals))
+    entry = _INDEXES.get(key)
+    if entry is None:
+        if len(_INDEXES) >= 8:
+            _INDEXES.pop(next(iter(_INDEXES)))
+        cloud = points.detach().double().cpu().numpy()
+        unit = normals.detach().double().cpu().numpy()
+        entry = _INDEXES[key] = (points, normals, _build(cloud, unit))
+    return entry[2]
+
+
+def _run(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool, spf: bool, want_index: bool):
+    lead, n = surface.shape[:-2], surface.shape[-2]
+    flat = surface.detach().reshape(-1, n, 3)
+    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    array = flat.transpose(0, 1).numpy()  # (N, B, 3): the posed points' own layout
+    ix, near, far = index, index.near, index.far
+    return lead, _terms(array, ix.points, ix.normals, ix.node_lo, ix.node_hi, ix.left, ix.right, ix.start, ix.end,
+                        near.lo, near.size, near.bound, near.sign_safe, near.offsets, near.candidates,
+                        far.lo, far.size, far.bound, far.sign_safe, float(threshold), erf, spf, want_index)
+
+
+def original_terms(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool = True,
+                   spf: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """DGA's ERF and SPF of hand points, without autograd (`terms.erf_original`, `spf_original`).
+
+    Args:
+        surface: (..., N, 3) hand surface points on the CPU.
+        index: the object cloud's `cloud_index`.
+        threshold: the SPF's distance threshold, m (DGA: 0.02).
+        erf, spf: which terms to compute (the other is returned as zeros).
+
+    Returns:
+        erf (...) = max_j ReLU(-(p_j - x_j) . n_j) and spf (...) = mean distance of the
+        points nearer than `threshold` (sum / (count + 1e-5)), in the points' dtype.
+    """
+    lead, (e, total, count, _) = _run(surface, index, threshold, erf, spf, False)
+    as_out = lambda a: torch.from_numpy(a).to(surface.dtype).reshape(lead)  # noqa: E731
+    return as_out(e), as_out(total / (count + 1e-5))
+
+
+def nearest_or_skip(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool = True,
+                    spf: bool = True) -> torch.Tensor:
+    """Each hand point's nearest cloud point, or -1 where it cannot change the terms.
+
+    For callers that differentiate the terms: recomputing them in torch from these
+    indices over the points >= 0 gives the same values and gradients as the search over
+    every point (a skipped point has zero ERF and no SPF weight).
+
+    Args:
+        surface: (..., N, 3) hand surface points on the CPU.
+        index: the object cloud's `cloud_index`.
+        threshold, erf, spf: as in `original_terms`.
+
+    Returns:
+        (..., N) int64 index into the cloud (its original order), -1 for skipped points.
+    """
+    lead, (_, _, _, found) = _run(surface, index, threshold, erf, spf, True)
+    out = torch.from_numpy(found)
+    kept = out >= 0
+    out[kept] = torch.from_numpy(index.order)[out[kept]]
+    return out.reshape(*lead, surface.shape[-2])
