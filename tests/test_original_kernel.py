@@ -97,14 +97,25 @@ def test_candidate_lists_hold_the_nearest_point_of_any_point_in_their_cell(shape
     assert counts[listed].mean() < 16, "near the surface a cell's list should be short"
 
 
+def test_a_cloud_gets_its_index_once_searched_enough(monkeypatch) -> None:
+    obj = make_object("cylinder", seed=3)
+    monkeypatch.setattr(original_kernel, "BUILD_AFTER_QUERIES", 1000)
+    assert original_kernel.index_when_worth_it(obj.points, obj.normals, 600) is None
+    index = original_kernel.index_when_worth_it(obj.points, obj.normals, 600)
+    assert isinstance(index, original_kernel.CloudIndex)
+    assert original_kernel.index_when_worth_it(obj.points, obj.normals, 1) is index
+    other = make_object("cylinder", seed=4)  # another cloud counts from zero
+    assert original_kernel.index_when_worth_it(other.points, other.normals, 600) is None
+
+
 def test_energy_values_and_gradients_match_the_scipy_search(hand: ShadowHand) -> None:
     obj = make_object("mug", seed=0)
     h = near_states(hand, obj, 2, 64, seed=4)
     fast, slow = PhysicsEnergy(variant="original"), PhysicsEnergy(variant="original", fused=False)
     with torch.no_grad():
         pts = hand.point_sets(h).surface
-    assert fast._use_original_kernel(obj, pts) and not slow._use_original_kernel(obj, pts)
-    assert not fast._use_original_kernel(obj, pts[:1, :1])  # too few points: SciPy's tree
+    original_kernel.cloud_index(obj.points, obj.normals)  # built: every call takes it
+    assert fast._original_index(obj, pts) is not None and slow._original_index(obj, pts) is None
     with torch.no_grad():
         a, b = fast(hand, obj, h), slow(hand, obj, h)
     for name in ("erf", "spf", "srf", "total"):

@@ -20,7 +20,7 @@ import time
 
 import torch
 
-from ..energy import PhysicsEnergy
+from ..energy import PhysicsEnergy, kernels, original_kernel
 from ..hand import ShadowHand, random_rotation_matrix
 from ..objects.shapes import make_object
 
@@ -58,9 +58,12 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
 
     Returns:
         JSON-serialisable dict: per state set (`random`, `near`) the medians
-        `kinematics_ms`, `{eff,eff_torch,original}_call_ms`, `..._over_kinematics`,
-        `original_over_eff`, and `..._states_per_s` (`eff`: the fused kernel where it
-        runs, `eff_torch`: the culled torch path).
+        `kinematics_ms`, `{eff,eff_torch,original,original_scipy}_call_ms`,
+        `..._over_kinematics`, `original_over_eff`, `original_scipy_over_original` and
+        `..._states_per_s` (`eff`: the fused kernel where it runs, `eff_torch`: the culled
+        torch path; `original`: the compiled search where it runs, `original_scipy`:
+        SciPy's k-d tree), and `original_index_build_ms` (the compiled search's index,
+        built once per object cloud; CPU only).
     """
     hand = ShadowHand(device=device, n_surface_points=n_surface_points)
     obj = make_object("mug", seed=0).to(device)
@@ -71,10 +74,20 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
     out = {"n_grasps": n_grasps, "n_proposals": n_proposals, "n_surface_points": hand.n_surface_points,
            "n_object_points": int(obj.points.shape[0]), "device": device, "repeats": repeats,
            "torch_threads": torch.get_num_threads()}
+    if kernels.available() and device == "cpu":
+        # Built once per object cloud and cached, as the SDF grid is: timed here, outside the calls.
+        cloud, normals = obj.points.double().numpy(), obj.normals.double().numpy()
+        original_kernel._build(cloud, normals)  # loads the compiled code
+        start = time.perf_counter()
+        original_kernel._build(cloud, normals)
+        out["original_index_build_ms"] = 1e3 * (time.perf_counter() - start)
     # eff: what guidance calls (no autograd: the fused kernel on CPUs); eff_torch: the
-    # culled torch path that autograd callers take, for comparison.
+    # culled torch path that autograd callers take, for comparison. original: DGA's forms
+    # (the compiled search on CPUs where the call is large enough); original_scipy: the
+    # same through SciPy's k-d tree over every point (the path before issue 12 item 3).
     energies = {"eff": PhysicsEnergy(), "eff_torch": PhysicsEnergy(fused=False),
-                "original": PhysicsEnergy(variant="original")}
+                "original": PhysicsEnergy(variant="original"),
+                "original_scipy": PhysicsEnergy(variant="original", fused=False)}
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     with torch.no_grad():
         for name, h in sets.items():
@@ -98,6 +111,7 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
                 row[f"{v}_over_kinematics"] = med[v] / med["kinematics"]
                 row[f"{v}_states_per_s"] = n / med[v]
             row["original_over_eff"] = med["original"] / med["eff"]
+            row["original_scipy_over_original"] = med["original_scipy"] / med["original"]
             out[name] = row
     # The keys of earlier versions of this benchmark (random states).
     out["eff_call_ms"] = out["random"]["eff_call_ms"]

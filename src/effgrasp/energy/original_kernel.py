@@ -21,8 +21,9 @@ points that cannot change either term:
 
 Both bounds are exact (no tolerance): the terms equal the k-d tree path's to float64
 rounding; only a tie between two equally near cloud points can pick the other one.
-Building the index costs ~0.1-0.3 s per cloud on 2 cores (cached per cloud, like the
-SciPy tree), so `PhysicsEnergy` takes it for calls of at least `MIN_QUERIES` points.
+Building the index costs ~0.8 s per cloud on 2 cores (then cached, like the SciPy
+tree), so `PhysicsEnergy` takes it once a cloud has been searched enough to repay that
+(`index_when_worth_it`).
 """
 
 from __future__ import annotations
@@ -34,11 +35,14 @@ import torch
 
 from . import kernels
 
-__all__ = ["CloudIndex", "MIN_QUERIES", "cloud_index", "nearest_or_skip", "original_terms"]
+__all__ = ["BUILD_AFTER_QUERIES", "CellField", "CloudIndex", "cloud_index", "index_when_worth_it",
+           "nearest_or_skip", "original_terms"]
 
-#: calls with fewer hand points than this keep the SciPy search (building an index would
-#: cost more than it saves).
-MIN_QUERIES = 1 << 16
+#: a cloud gets its index once this many hand points have been searched against it
+#: (SciPy's k-d tree until then): about the index's build time in SciPy searches on 2
+#: cores (0.8 s at ~0.4 us each), so a cloud that is searched little never pays more than
+#: twice what it would have with the better choice made in advance.
+BUILD_AFTER_QUERIES = 1 << 21
 #: cell fields: cells per axis, and padding around the cloud's box, metres. The near
 #: field's cells (~3 mm on a 10 cm object) keep candidate lists of up to `MAX_CANDIDATES`
 #: points; the far field only skips.
@@ -347,6 +351,34 @@ def _build(points: np.ndarray, normals: np.ndarray) -> CloudIndex:
 
 
 _INDEXES: dict[tuple, tuple[torch.Tensor, torch.Tensor, CloudIndex]] = {}
+_SEARCHED: dict[tuple, tuple[torch.Tensor, torch.Tensor, int]] = {}
+
+
+def _key(points: torch.Tensor, normals: torch.Tensor) -> tuple:
+    return tuple((t.data_ptr(), t._version, tuple(t.shape), str(t.dtype), str(t.device)) for t in (points, normals))
+
+
+def index_when_worth_it(points: torch.Tensor, normals: torch.Tensor, n_queries: int) -> CloudIndex | None:
+    """The cloud's index if it has one or has now earned one, else None (search with SciPy).
+
+    Counts the hand points searched against each cloud; at `BUILD_AFTER_QUERIES` the
+    index is built (~0.8 s), and every later call takes it.
+
+    Args:
+        points: (P, 3) object cloud; normals: (P, 3) its outward unit normals.
+        n_queries: hand points this call searches.
+    """
+    key = _key(points, normals)
+    if key in _INDEXES:
+        return _INDEXES[key][2]
+    seen = _SEARCHED.get(key, (points, normals, 0))[2] + int(n_queries)
+    if seen < BUILD_AFTER_QUERIES:
+        if key not in _SEARCHED and len(_SEARCHED) >= 64:
+            _SEARCHED.pop(next(iter(_SEARCHED)))
+        _SEARCHED[key] = (points, normals, seen)  # holds the tensors: their storage is not reused
+        return None
+    _SEARCHED.pop(key, None)
+    return cloud_index(points, normals)
 
 
 def cloud_index(points: torch.Tensor, normals: torch.Tensor) -> CloudIndex:
@@ -361,7 +393,7 @@ def cloud_index(points: torch.Tensor, normals: torch.Tensor) -> CloudIndex:
     """
     if not kernels.available():
         raise RuntimeError("effgrasp.energy.original_kernel needs numba")
-    key = tuple((t.data_ptr(), t._version, tuple(t.shape), str(t.dtype), str(t.device)) for t in (points, normals))
+    key = _key(points, normals)
     entry = _INDEXES.get(key)
     if entry is None:
         if len(_INDEXES) >= 8:

@@ -91,11 +91,11 @@ class PhysicsEnergy:
         fused: gradient-free CPU calls of the paper forms (energy-field guidance) use
             the compiled one-pass kernel `effgrasp.energy.kernels` (same terms within
             float rounding; SPF within 0.1 mm where a Top-K near-tie flips) instead of
-            the culled torch lookups; CPU calls of the original forms on at least
-            `original_kernel.MIN_QUERIES` hand points search the nearest cloud points
-            with `effgrasp.energy.original_kernel` (exact; it skips only points that
-            cannot change a term) instead of SciPy's k-d tree over every point. False:
-            always the torch path and SciPy's tree.
+            the culled torch lookups; CPU calls of the original forms search the nearest
+            cloud points with `effgrasp.energy.original_kernel` (exact; it skips only
+            points that cannot change a term) instead of SciPy's k-d tree over every
+            point, once an object's cloud has been searched enough to repay building
+            its index. False: always the torch path and SciPy's tree.
 
     Raises:
         ConfigError: unknown variant, a negative or non-finite weight, non-positive
@@ -207,17 +207,18 @@ class PhysicsEnergy:
         shape = zero.shape
         return (erf.reshape(shape) if self.use_erf else zero), (spf.reshape(shape) if self.use_spf else zero)
 
-    def _use_original_kernel(self, obj, surface: torch.Tensor) -> bool:
-        """CPU calls of the original forms on many points search with the compiled index."""
-        return (self.fused and surface.device.type == "cpu" and kernels.available()
-                and surface[..., 0].numel() >= original_kernel.MIN_QUERIES
-                and getattr(obj, "normals", None) is not None)
+    def _original_index(self, obj, surface: torch.Tensor):
+        """The compiled search's index of the object's cloud for this CPU call of the
+        original forms, or None (SciPy's tree: off, not on a CPU, or not yet worth building)."""
+        if not (self.fused and surface.device.type == "cpu" and kernels.available()
+                and getattr(obj, "normals", None) is not None):
+            return None
+        return original_kernel.index_when_worth_it(obj.points, obj.normals, surface[..., 0].numel())
 
-    def _original_compiled(self, obj, surface: torch.Tensor, obj_points: torch.Tensor, zero: torch.Tensor):
+    def _original_compiled(self, index, surface: torch.Tensor, obj, obj_points: torch.Tensor, zero: torch.Tensor):
         """DGA's ERF and SPF through `original_kernel`: in the kernel without autograd;
         with it, the kernel's nearest points and torch's distances (same values, and the
         gradients of the search over every point: a skipped point adds nothing)."""
-        index = original_kernel.cloud_index(obj.points, obj.normals)
         if not (torch.is_grad_enabled() and surface.requires_grad):
             erf, spf = original_kernel.original_terms(surface, index, self.spf_threshold, self.use_erf, self.use_spf)
             return ((erf.reshape(zero.shape) if self.use_erf else zero),
@@ -290,8 +291,8 @@ class PhysicsEnergy:
         else:
             if (self.use_erf or self.use_spf) and self._original_reach(hand, obj) is not None:
                 erf, spf = self._original_culled(hand, obj, pts, obj_points, zero)
-            elif (self.use_erf or self.use_spf) and self._use_original_kernel(obj, pts.surface):
-                erf, spf = self._original_compiled(obj, pts.surface, obj_points, zero)
+            elif (self.use_erf or self.use_spf) and (index := self._original_index(obj, pts.surface)) is not None:
+                erf, spf = self._original_compiled(index, pts.surface, obj, obj_points, zero)
             elif self.use_erf or self.use_spf:  # one nearest-point search for both terms
                 dist, near = terms.nearest_point_distance(pts.surface, obj_points)
                 if self.use_erf:
