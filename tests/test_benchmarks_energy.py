@@ -15,9 +15,9 @@ def test_energy_benchmark_reports_ratios_on_the_same_states() -> None:
         assert row["kinematics_ms"] > 0 and row["eff_call_ms"] > 0 and row["original_call_ms"] > 0
         assert abs(row["eff_over_kinematics"] - row["eff_call_ms"] / row["kinematics_ms"]) < 1e-9
     assert out["eff_call_ms"] == out["random"]["eff_call_ms"]
-    assert out["original_index_build_ms"] > 0 and out["near"]["original_scipy_call_ms"] > 0
-    assert abs(out["near"]["original_scipy_over_original"]
-               - out["near"]["original_scipy_call_ms"] / out["near"]["original_call_ms"]) < 1e-9
+    assert out["original_index_build_ms"] > 0 and out["near"]["original_unskipped_call_ms"] > 0
+    assert abs(out["near"]["scipy_search_over_original"]
+               - out["near"]["scipy_search_ms"] / out["near"]["original_call_ms"]) < 1e-9
 
 
 def test_sampler_benchmark_splits_guided_time_into_parts() -> None:

@@ -227,3 +227,25 @@ def test_nearest_points_tree_cache_follows_in_place_writes() -> None:
     assert int(nearest_points(q, cloud)[1]) == 0
     other = torch.tensor([[0.0, 0.0, 0.0], [0.95, 0.0, 0.0]])
     assert int(nearest_points(q, other)[1]) == 1
+
+
+def test_compiled_kdtree_finds_the_exact_nearest_point() -> None:
+    """`effgrasp.objects.kdtree` against brute force: points inside, on and far outside
+    the cloud, a cloud with duplicate points, and a one-point cloud."""
+    import numpy as np
+
+    from effgrasp.objects import kdtree
+
+    if not kdtree.available():
+        pytest.skip("numba is a dependency; without it SciPy's tree serves")
+    rng = np.random.default_rng(0)
+    clouds = [rng.normal(size=(3000, 3)) * [0.05, 0.02, 0.08], np.repeat(rng.random((40, 3)), 3, axis=0),
+              np.zeros((1, 3))]
+    for cloud in clouds:
+        tree = kdtree.build(cloud)
+        queries = np.concatenate([rng.normal(size=(500, 3)) * 0.05, cloud[:100] + 1e-4, rng.normal(size=(200, 3))])
+        found = kdtree.query(tree, queries)
+        brute = np.linalg.norm(queries[:, None] - cloud[None], axis=-1)
+        np.testing.assert_allclose(brute[np.arange(len(queries)), found], brute.min(axis=1), rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="shape"):
+        kdtree.build(np.zeros((0, 3)))

@@ -19,6 +19,7 @@ import statistics
 import time
 
 import torch
+from scipy.spatial import cKDTree
 
 from ..energy import PhysicsEnergy, kernels, original_kernel
 from ..hand import ShadowHand, random_rotation_matrix
@@ -58,12 +59,14 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
 
     Returns:
         JSON-serialisable dict: per state set (`random`, `near`) the medians
-        `kinematics_ms`, `{eff,eff_torch,original,original_scipy}_call_ms`,
-        `..._over_kinematics`, `original_over_eff`, `original_scipy_over_original` and
-        `..._states_per_s` (`eff`: the fused kernel where it runs, `eff_torch`: the culled
-        torch path; `original`: the compiled search where it runs, `original_scipy`:
-        SciPy's k-d tree), and `original_index_build_ms` (the compiled search's index,
-        built once per object cloud; CPU only).
+        `kinematics_ms`, `{eff,eff_torch,original,original_unskipped}_call_ms`,
+        `..._over_kinematics`, `original_over_eff` and `..._states_per_s` (`eff`: the
+        fused kernel where it runs, `eff_torch`: the culled torch path; `original`: the
+        compiled search with its skips, `original_unskipped`: every point searched), on
+        CPUs `scipy_search_ms` (SciPy's k-d tree over every hand point: the original
+        forms' search before issue 12 item 3, without the kinematics and the terms) and
+        `scipy_search_over_original`, and `original_index_build_ms` (the compiled
+        search's index, built once per object cloud).
     """
     hand = ShadowHand(device=device, n_surface_points=n_surface_points)
     obj = make_object("mug", seed=0).to(device)
@@ -83,17 +86,21 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
         out["original_index_build_ms"] = 1e3 * (time.perf_counter() - start)
     # eff: what guidance calls (no autograd: the fused kernel on CPUs); eff_torch: the
     # culled torch path that autograd callers take, for comparison. original: DGA's forms
-    # (the compiled search on CPUs where the call is large enough); original_scipy: the
-    # same through SciPy's k-d tree over every point (the path before issue 12 item 3).
+    # (on CPUs the compiled search, which skips the points that cannot change a term);
+    # original_unskipped: the same with every hand point searched (fused=False).
     energies = {"eff": PhysicsEnergy(), "eff_torch": PhysicsEnergy(fused=False),
                 "original": PhysicsEnergy(variant="original"),
-                "original_scipy": PhysicsEnergy(variant="original", fused=False)}
+                "original_unskipped": PhysicsEnergy(variant="original", fused=False)}
+    scipy_tree = cKDTree(obj.points.double().cpu().numpy())
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     with torch.no_grad():
         for name, h in sets.items():
             h = h.to(device)
             calls = {"kinematics": lambda h=h: hand.point_sets(h),
                      **{v: (lambda h=h, e=e: e(hand, obj, h)) for v, e in energies.items()}}
+            if device == "cpu":  # the original forms' search before issue 12 item 3: SciPy's tree, every point
+                surface = hand.point_sets(h).surface.reshape(-1, 3).double().numpy()
+                calls["scipy_search"] = lambda q=surface: scipy_tree.query(q, k=1, workers=-1)
             times: dict[str, list[float]] = {k: [] for k in calls}
             for fn in calls.values():  # warm-up
                 fn()
@@ -111,7 +118,9 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
                 row[f"{v}_over_kinematics"] = med[v] / med["kinematics"]
                 row[f"{v}_states_per_s"] = n / med[v]
             row["original_over_eff"] = med["original"] / med["eff"]
-            row["original_scipy_over_original"] = med["original_scipy"] / med["original"]
+            if "scipy_search" in med:
+                row["scipy_search_ms"] = 1e3 * med["scipy_search"]
+                row["scipy_search_over_original"] = med["scipy_search"] / med["original"]
             out[name] = row
     # The keys of earlier versions of this benchmark (random states).
     out["eff_call_ms"] = out["random"]["eff_call_ms"]

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..objects import kdtree
 from . import kernels
 
 __all__ = ["BUILD_AFTER_QUERIES", "CellField", "CloudIndex", "cloud_index", "index_when_worth_it",
@@ -106,80 +107,7 @@ class CloudIndex:
     far: CellField
 
 
-def _build_tree(points: np.ndarray, leaf_size: int):
-    """Median-split k-d tree (longest axis) with tight node boxes; leaf order of the points."""
-    lo, hi, left, right, start, end, leaves = [], [], [], [], [], [], []
-
-    def node(idx: np.ndarray) -> int:
-        at = len(lo)
-        sub = points[idx]
-        lo.append(sub.min(axis=0))
-        hi.append(sub.max(axis=0))
-        left.append(-1)
-        right.append(-1)
-        start.append(len(leaves))
-        end.append(len(leaves))
-        if len(idx) <= leaf_size:
-            leaves.extend(idx.tolist())
-            end[at] = len(leaves)
-            return at
-        axis = int(np.argmax(hi[at] - lo[at]))
-        split = np.argsort(sub[:, axis], kind="stable")
-        half = len(idx) // 2
-        left[at] = node(idx[split[:half]])
-        right[at] = node(idx[split[half:]])
-        return at
-
-    node(np.arange(points.shape[0]))
-    as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
-    return (np.asarray(leaves, dtype=np.int64), np.asarray(lo), np.asarray(hi), as_int(left), as_int(right),
-            as_int(start), as_int(end))
-
-
 if kernels.available():
-
-    @numba.njit(cache=True, inline="always")
-    def _box_distance2(qx, qy, qz, lo, hi, n):
-        d = 0.0
-        t = max(lo[n, 0] - qx, qx - hi[n, 0], 0.0)
-        d += t * t
-        t = max(lo[n, 1] - qy, qy - hi[n, 1], 0.0)
-        d += t * t
-        t = max(lo[n, 2] - qz, qz - hi[n, 2], 0.0)
-        d += t * t
-        return d
-
-    @numba.njit(cache=True, inline="always")
-    def _nearest(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d):
-        """Exact nearest cloud point (leaf order) and its squared distance, from `guess`."""
-        dx, dy, dz = pts[guess, 0] - qx, pts[guess, 1] - qy, pts[guess, 2] - qz
-        best, at = dx * dx + dy * dy + dz * dz, guess
-        stack[0], stack_d[0], top = 0, 0.0, 1
-        while top > 0:
-            top -= 1
-            node = stack[top]
-            if stack_d[top] >= best:
-                continue
-            a = left[node]
-            if a < 0:
-                for i in range(start[node], end[node]):
-                    dx, dy, dz = pts[i, 0] - qx, pts[i, 1] - qy, pts[i, 2] - qz
-                    d = dx * dx + dy * dy + dz * dz
-                    if d < best:
-                        best, at = d, i
-                continue
-            b = right[node]
-            da = _box_distance2(qx, qy, qz, lo, hi, a)
-            db = _box_distance2(qx, qy, qz, lo, hi, b)
-            if da > db:  # push the farther child first: the nearer one is searched first
-                a, b, da, db = b, a, db, da
-            if db < best:
-                stack[top], stack_d[top] = b, db
-                top += 1
-            if da < best:
-                stack[top], stack_d[top] = a, da
-                top += 1
-        return at, best
 
     @numba.njit(cache=True, inline="always")
     def _cell(qx, qy, qz, lo, size, cells):
@@ -235,7 +163,7 @@ if kernels.available():
                             if d < d2:
                                 at, d2 = i, d
                     else:
-                        at, d2 = _nearest(qx, qy, qz, guess[g - g0], pts, lo, hi, left, right, start, end,
+                        at, d2 = kdtree.nearest_one(qx, qy, qz, guess[g - g0], pts, lo, hi, left, right, start, end,
                                           stack, stack_d)
                     guess[g - g0] = at
                     if want_index:
@@ -341,7 +269,9 @@ def _cell_field(points: np.ndarray, normals: np.ndarray, padding: float, cells: 
 
 
 def _build(points: np.ndarray, normals: np.ndarray) -> CloudIndex:
-    order, lo, hi, left, right, start, end = _build_tree(points, LEAF_SIZE)
+    tree = kdtree.build(points, LEAF_SIZE)
+    order, lo, hi, left, right, start, end = (tree.order, tree.node_lo, tree.node_hi, tree.left, tree.right,
+                                             tree.start, tree.end)
     # Fields over the leaf-ordered cloud, so candidate lists index the kernels' arrays.
     pts, nrm = np.ascontiguousarray(points[order]), np.ascontiguousarray(normals[order])
     near = _cell_field(pts, nrm, NEAR_PADDING, NEAR_CELLS, MAX_CANDIDATES)

@@ -7,6 +7,8 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
+from . import kdtree
+
 __all__ = ["nearest_points", "sample_surface"]
 
 
@@ -42,21 +44,22 @@ def sample_surface(mesh: trimesh.Trimesh, n_points: int, seed: int = 0) -> tuple
     return points, normals
 
 
-_TREES: dict[tuple, tuple[torch.Tensor, cKDTree]] = {}
+_TREES: dict[tuple, tuple[torch.Tensor, object]] = {}
 
 
-def _tree(points: torch.Tensor) -> cKDTree:
-    """The k-d tree of a cloud, kept for the guidance's many calls on one object's cloud
-    (building it costs ~3-5 ms for 10k points, a tenth of an energy call). Keyed on the
-    tensor's storage, version counter (bumped by in-place writes) and shape; the entry
-    holds the tensor itself, so its storage cannot be freed and reused by another cloud
-    while the entry lives."""
+def _tree(points: torch.Tensor):
+    """The k-d tree of a cloud (compiled `kdtree.KDTree` where numba runs, else SciPy's),
+    kept for the guidance's many calls on one object's cloud (building it costs ~1-10 ms,
+    a tenth of an energy call). Keyed on the tensor's storage, version counter (bumped by
+    in-place writes) and shape; the entry holds the tensor itself, so its storage cannot
+    be freed and reused by another cloud while the entry lives."""
     key = (points.data_ptr(), points._version, tuple(points.shape), str(points.dtype), str(points.device))
     entry = _TREES.get(key)
     if entry is None:
         if len(_TREES) >= 8:
             _TREES.pop(next(iter(_TREES)))
-        entry = _TREES[key] = (points, cKDTree(points.detach().double().cpu().numpy()))
+        cloud = points.detach().double().cpu().numpy()
+        entry = _TREES[key] = (points, kdtree.build(cloud) if kdtree.available() else cKDTree(cloud))
     return entry[1]
 
 
@@ -65,10 +68,11 @@ def nearest_points(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Distance from each query to its nearest point of a cloud, and that point's index.
 
-    The search is a SciPy k-d tree on the CPU and chunked ``torch.cdist`` elsewhere
-    (``chunk_elements`` query-point pairs at a time, not B*N*P). Measured on the 2-core
-    CPU, 512,000 queries against 4,096 points: k-d tree 0.32 s, cdist 4.9 s. Either way
-    the returned distance is recomputed exactly from the chosen point, so it is accurate
+    The search is a k-d tree on the CPU (the compiled `effgrasp.objects.kdtree` where
+    numba runs, else SciPy's) and chunked ``torch.cdist`` elsewhere (``chunk_elements``
+    query-point pairs at a time, not B*N*P). Measured on the 2-core CPU, 512,000
+    queries against 4,096 points: SciPy's tree 0.32 s, cdist 4.9 s. Either way the
+    returned distance is recomputed exactly from the chosen point, so it is accurate
     near zero and differentiable w.r.t. both inputs.
 
     Args:
@@ -93,8 +97,11 @@ def nearest_points(
         if flat.shape[0] == 0:
             index = torch.zeros(0, dtype=torch.long, device=flat.device)
         elif method == "kdtree":
-            tree = _tree(points)
-            _, found = tree.query(flat.detach().double().cpu().numpy(), k=1, workers=-1)
+            tree, asked = _tree(points), flat.detach().double().cpu().numpy()
+            if isinstance(tree, kdtree.KDTree):
+                found = kdtree.query(tree, asked, threads=torch.get_num_threads())
+            else:
+                _, found = tree.query(asked, k=1, workers=-1)
             index = torch.from_numpy(np.asarray(found, dtype=np.int64)).to(flat.device)
         else:
             step = max(1, chunk_elements // points.shape[0])

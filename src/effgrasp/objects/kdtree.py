@@ -1,0 +1,178 @@
+"""A compiled k-d tree for nearest-cloud-point queries on the CPU (numba).
+
+SciPy's `cKDTree.query` costs ~0.3-0.6 us per query against a 4,096-point object cloud
+on the 2-core CPU, most of it per-query overhead; the energies' searches are many small
+ones (the SPF's Top-K points, every hand point for DGA's forms). This tree (median
+splits on the longest axis, tight node boxes, leaves of 8 points, nearer child first)
+answers the same queries exactly in ~0.1-0.2 us, and faster still when each query
+starts from a nearby query's answer: consecutive hand surface points lie millimetres
+apart, so `query` starts each from the previous one's nearest point, which prunes most
+of the tree.
+
+`available()` is False without numba; `effgrasp.objects.surface.nearest_points` then
+keeps SciPy's tree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["KDTree", "available", "build", "query"]
+
+try:  # numba compiles on first use (cached on disk afterwards)
+    import numba
+
+    _NUMBA = True
+except Exception:  # noqa: BLE001 - any import failure means: use SciPy
+    numba = None
+    _NUMBA = False
+
+#: points per leaf (4-16 measured within 15 % of each other; 8 fastest on near-surface hands)
+LEAF_SIZE = 8
+
+
+def available() -> bool:
+    """Whether the compiled tree can run here."""
+    return _NUMBA
+
+
+@dataclass(frozen=True)
+class KDTree:
+    """A cloud's k-d tree as the compiled search reads it (float64 / int64, C order).
+
+    Attributes:
+        points: (P, 3) cloud points in leaf order.
+        order: (P,) original index of each leaf-ordered point.
+        node_lo, node_hi: (M, 3) tight box of each node.
+        left, right: (M,) child nodes (-1 at a leaf).
+        start, end: (M,) a leaf's range in `points`.
+    """
+
+    points: np.ndarray
+    order: np.ndarray
+    node_lo: np.ndarray
+    node_hi: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
+
+
+def build(points: np.ndarray, leaf_size: int = LEAF_SIZE) -> KDTree:
+    """Build the tree of a (P, 3) cloud (P >= 1): ~10 ms for 4,096 points."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] == 0:
+        raise ValueError(f"points must have shape (P, 3) with P >= 1, got {points.shape}")
+    lo, hi, left, right, start, end, leaves = [], [], [], [], [], [], []
+
+    def node(idx: np.ndarray) -> int:
+        at = len(lo)
+        sub = points[idx]
+        lo.append(sub.min(axis=0))
+        hi.append(sub.max(axis=0))
+        left.append(-1)
+        right.append(-1)
+        start.append(len(leaves))
+        end.append(len(leaves))
+        if len(idx) <= leaf_size:
+            leaves.extend(idx.tolist())
+            end[at] = len(leaves)
+            return at
+        axis = int(np.argmax(hi[at] - lo[at]))
+        split = np.argsort(sub[:, axis], kind="stable")
+        half = len(idx) // 2
+        left[at] = node(idx[split[:half]])
+        right[at] = node(idx[split[half:]])
+        return at
+
+    node(np.arange(points.shape[0]))
+    order = np.asarray(leaves, dtype=np.int64)
+    as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
+    return KDTree(np.ascontiguousarray(points[order]), order, np.asarray(lo), np.asarray(hi), as_int(left),
+                  as_int(right), as_int(start), as_int(end))
+
+
+if _NUMBA:
+
+    @numba.njit(cache=True, inline="always")
+    def _box_distance2(qx, qy, qz, lo, hi, n):
+        d = 0.0
+        t = max(lo[n, 0] - qx, qx - hi[n, 0], 0.0)
+        d += t * t
+        t = max(lo[n, 1] - qy, qy - hi[n, 1], 0.0)
+        d += t * t
+        t = max(lo[n, 2] - qz, qz - hi[n, 2], 0.0)
+        d += t * t
+        return d
+
+    @numba.njit(cache=True, inline="always")
+    def nearest_one(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d):
+        """Exact nearest cloud point (leaf order) of q and its squared distance, searched
+        from `guess` (any leaf-order point: the nearer, the fewer nodes are opened).
+        `stack`, `stack_d`: scratch arrays of >= 2 x the tree's depth."""
+        dx, dy, dz = pts[guess, 0] - qx, pts[guess, 1] - qy, pts[guess, 2] - qz
+        best, at = dx * dx + dy * dy + dz * dz, guess
+        stack[0], stack_d[0], top = 0, 0.0, 1
+        while top > 0:
+            top -= 1
+            node = stack[top]
+            if stack_d[top] >= best:
+                continue
+            a = left[node]
+            if a < 0:
+                for i in range(start[node], end[node]):
+                    dx, dy, dz = pts[i, 0] - qx, pts[i, 1] - qy, pts[i, 2] - qz
+                    d = dx * dx + dy * dy + dz * dz
+                    if d < best:
+                        best, at = d, i
+                continue
+            b = right[node]
+            da = _box_distance2(qx, qy, qz, lo, hi, a)
+            db = _box_distance2(qx, qy, qz, lo, hi, b)
+            if da > db:  # push the farther child first: the nearer one is searched first
+                a, b, da, db = b, a, db, da
+            if db < best:
+                stack[top], stack_d[top] = b, db
+                top += 1
+            if da < best:
+                stack[top], stack_d[top] = a, da
+                top += 1
+        return at, best
+
+    @numba.njit(parallel=True, cache=True)
+    def _query(queries, pts, lo, hi, left, right, start, end, order):  # pragma: no cover - compiled
+        m = queries.shape[0]
+        out = np.empty(m, dtype=np.int64)
+        chunk = 256  # each chunk's queries in order, each from the previous one's answer
+        for c in numba.prange((m + chunk - 1) // chunk):
+            stack = np.empty(128, dtype=np.int64)
+            stack_d = np.empty(128, dtype=np.float64)
+            guess = 0
+            for q in range(c * chunk, min(m, (c + 1) * chunk)):
+                guess, _ = nearest_one(queries[q, 0], queries[q, 1], queries[q, 2], guess, pts, lo, hi, left, right,
+                                       start, end, stack, stack_d)
+                out[q] = order[guess]
+        return out
+
+
+def query(tree: KDTree, queries: np.ndarray, threads: int | None = None) -> np.ndarray:
+    """Index (original order) of each query's nearest cloud point; exact (a tie may pick
+    either point).
+
+    Args:
+        tree: from `build`.
+        queries: (M, 3) points.
+        threads: numba threads (default: numba's own setting).
+
+    Returns:
+        (M,) int64.
+    """
+    if not _NUMBA:
+        raise RuntimeError("effgrasp.objects.kdtree needs numba")
+    queries = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    if threads is not None:
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    return _query(queries, tree.points, tree.node_lo, tree.node_hi, tree.left, tree.right, tree.start, tree.end,
+                  tree.order)
