@@ -90,8 +90,8 @@ def test_candidate_lists_hold_the_nearest_point_of_any_point_in_their_cell(shape
     n = field.bound.shape[0]
     corner = np.stack([cells // (n * n), (cells // n) % n, cells % n], axis=-1)
     p = field.lo + (corner + rng.random((cells.size, 3))) * field.size  # anywhere in the cell
-    dist, _ = cKDTree(index.points).query(p, k=1)
-    best = np.array([np.linalg.norm(index.points[field.candidates[field.offsets[c]:field.offsets[c + 1]]] - q,
+    dist, _ = cKDTree(index.tree.points).query(p, k=1)
+    best = np.array([np.linalg.norm(index.tree.points[field.candidates[field.offsets[c]:field.offsets[c + 1]]] - q,
                                     axis=-1).min() for c, q in zip(cells, p)])
     np.testing.assert_allclose(best, dist, rtol=0, atol=1e-12)
     assert counts[listed].mean() < 16, "near the surface a cell's list should be short"

@@ -6,23 +6,31 @@ that search was the whole cost of the `original` variant, 18-25x the paper varia
 This kernel gives the same nearest points (exact, ties aside) and skips, exactly, the
 points that cannot change either term:
 
-- **a compiled k-d tree** (numba; tight boxes, leaves of 8 points), searched point by
-  point within a grasp and started from the previous point's nearest point: a hand's
-  consecutive surface points lie millimetres apart, so the first guess is nearly the
-  answer and prunes most of the tree;
-- **a far-field grid** (48^3 cells over the cloud's box padded by 25 cm). Per cell V
-  (centre c, half-diagonal h) it stores a lower bound on the cloud distance of every
-  point of V, d_min(c) - h, and whether every cloud point that can be nearest to a
-  point of V (|x - c| <= d_min(c) + 2 h, by the triangle inequality) has V on the outer
-  side of its tangent plane: min over V of (p - x) . n_x >= 0. A point in a cell whose
-  bound is >= the SPF threshold counts in no SPF, and one in a "sign-safe" cell has
-  DGA's penetration 0; a point in a cell that is both is not searched at all. Points
-  outside the grid are searched.
+- **the compiled k-d tree** of `effgrasp.objects.kdtree`, searched point by point
+  within a grasp and started from the previous point's nearest point (a hand's
+  consecutive surface points lie millimetres apart, so the first guess prunes most of
+  the tree);
+- **two cell fields**: a near one (48^3 cells over the cloud's box padded by 5 cm,
+  ~4 mm cells on a 10 cm object) and a far one (32^3 over the box padded by 25 cm).
+  Per cell V (centre c, half-extents e, half-diagonal h, s the cloud point nearest to
+  c, d_min = |c - s|) they store:
+  - a lower bound on the cloud distance of every point of V: d_min - h;
+  - the cloud points that can be nearest to some point of V: |x - c| <= d_min + 2 h
+    (triangle inequality) and V not wholly on s's side of the bisector of x and s
+    (a linear test over the cell's box). The near field keeps this list when it has
+    at most `MAX_CANDIDATES` points (~5-9 on average): a point in such a cell scans
+    only its list;
+  - whether every such candidate has V on the outer side of its tangent plane
+    (min over V of (p - x) . n_x >= 0): then DGA's penetration is 0 in V.
 
-Both bounds are exact (no tolerance): the terms equal the k-d tree path's to float64
-rounding; only a tie between two equally near cloud points can pick the other one.
-Building the index costs ~0.8 s per cloud on 2 cores (then cached, like the SciPy
-tree), so `PhysicsEnergy` takes it once a cloud has been searched enough to repay that
+  A point in a cell whose bound is >= the SPF threshold counts in no SPF, and one in a
+  sign-safe cell has no ERF: a point in a cell that is both is not searched at all.
+  Points outside both fields are searched in the tree.
+
+Every bound is exact (no tolerance): the terms equal the search over every point to
+float64 rounding; only a tie between two equally near cloud points can pick the other.
+Building the index costs ~0.8 s per cloud on 2 cores (then cached, like the tree), so
+`PhysicsEnergy` takes it once a cloud has been searched enough to repay that
 (`index_when_worth_it`).
 """
 
@@ -39,19 +47,17 @@ from . import kernels
 __all__ = ["BUILD_AFTER_QUERIES", "CellField", "CloudIndex", "cloud_index", "index_when_worth_it",
            "nearest_or_skip", "original_terms"]
 
-#: a cloud gets its index once this many hand points have been searched against it
-#: (SciPy's k-d tree until then): about the index's build time in SciPy searches on 2
-#: cores (0.8 s at ~0.4 us each), so a cloud that is searched little never pays more than
-#: twice what it would have with the better choice made in advance.
-BUILD_AFTER_QUERIES = 1 << 21
+#: a cloud gets its index once this many hand points have been searched against it (in
+#: the plain compiled tree until then): about the index's build time in tree searches on
+#: 2 cores (0.8 s at ~0.2 us each), so a cloud that is searched little never pays more
+#: than twice what the better choice made in advance would have cost.
+BUILD_AFTER_QUERIES = 1 << 22
 #: cell fields: cells per axis, and padding around the cloud's box, metres. The near
-#: field's cells (~3 mm on a 10 cm object) keep candidate lists of up to `MAX_CANDIDATES`
+#: field's cells (~4 mm on a 10 cm object) keep candidate lists of up to `MAX_CANDIDATES`
 #: points; the far field only skips.
 NEAR_CELLS, NEAR_PADDING = 48, 0.05
 FAR_CELLS, FAR_PADDING = 32, 0.25
 MAX_CANDIDATES = 48
-#: leaf size of the k-d tree (4-16 measured within 15 %; 8 fastest on near states).
-LEAF_SIZE = 8
 
 numba = kernels.numba
 
@@ -83,26 +89,15 @@ class CloudIndex:
     """A cloud's k-d tree and two cell fields, as the kernels read them (float64, C order).
 
     Attributes:
-        points: (P, 3) cloud points in leaf order.
-        normals: (P, 3) their outward unit normals.
-        order: (P,) int64 original index of each leaf-ordered point.
-        node_lo, node_hi: (M, 3) tight box of each tree node.
-        left, right: (M,) child nodes (-1 at a leaf).
-        start, end: (M,) a leaf's range in `points`.
+        tree: the cloud's `kdtree.KDTree` (its points in leaf order).
+        normals: (P, 3) the points' outward unit normals, in the same order.
         near: the fine field over the cloud's box padded by `NEAR_PADDING`, with
             candidate lists.
         far: the coarse field over the box padded by `FAR_PADDING`, without lists.
     """
 
-    points: np.ndarray
+    tree: kdtree.KDTree
     normals: np.ndarray
-    order: np.ndarray
-    node_lo: np.ndarray
-    node_hi: np.ndarray
-    left: np.ndarray
-    right: np.ndarray
-    start: np.ndarray
-    end: np.ndarray
     near: CellField
     far: CellField
 
@@ -269,15 +264,12 @@ def _cell_field(points: np.ndarray, normals: np.ndarray, padding: float, cells: 
 
 
 def _build(points: np.ndarray, normals: np.ndarray) -> CloudIndex:
-    tree = kdtree.build(points, LEAF_SIZE)
-    order, lo, hi, left, right, start, end = (tree.order, tree.node_lo, tree.node_hi, tree.left, tree.right,
-                                             tree.start, tree.end)
+    tree = kdtree.build(points)
     # Fields over the leaf-ordered cloud, so candidate lists index the kernels' arrays.
-    pts, nrm = np.ascontiguousarray(points[order]), np.ascontiguousarray(normals[order])
-    near = _cell_field(pts, nrm, NEAR_PADDING, NEAR_CELLS, MAX_CANDIDATES)
-    far = _cell_field(pts, nrm, FAR_PADDING, FAR_CELLS, 0)
-    return CloudIndex(pts, nrm, order, np.ascontiguousarray(lo), np.ascontiguousarray(hi), left, right, start, end,
-                      near, far)
+    nrm = np.ascontiguousarray(normals[tree.order])
+    near = _cell_field(tree.points, nrm, NEAR_PADDING, NEAR_CELLS, MAX_CANDIDATES)
+    far = _cell_field(tree.points, nrm, FAR_PADDING, FAR_CELLS, 0)
+    return CloudIndex(tree, nrm, near, far)
 
 
 _INDEXES: dict[tuple, tuple[torch.Tensor, torch.Tensor, CloudIndex]] = {}
@@ -289,7 +281,8 @@ def _key(points: torch.Tensor, normals: torch.Tensor) -> tuple:
 
 
 def index_when_worth_it(points: torch.Tensor, normals: torch.Tensor, n_queries: int) -> CloudIndex | None:
-    """The cloud's index if it has one or has now earned one, else None (search with SciPy).
+    """The cloud's index if it has one or has now earned one, else None (search every
+    point in the plain tree).
 
     Counts the hand points searched against each cloud; at `BUILD_AFTER_QUERIES` the
     index is built (~0.8 s), and every later call takes it.
@@ -339,8 +332,8 @@ def _run(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool, 
     flat = surface.detach().reshape(-1, n, 3)
     numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
     array = flat.transpose(0, 1).numpy()  # (N, B, 3): the posed points' own layout
-    ix, near, far = index, index.near, index.far
-    return lead, _terms(array, ix.points, ix.normals, ix.node_lo, ix.node_hi, ix.left, ix.right, ix.start, ix.end,
+    t, near, far = index.tree, index.near, index.far
+    return lead, _terms(array, t.points, index.normals, t.node_lo, t.node_hi, t.left, t.right, t.start, t.end,
                         near.lo, near.size, near.bound, near.sign_safe, near.offsets, near.candidates,
                         far.lo, far.size, far.bound, far.sign_safe, float(threshold), erf, spf, want_index)
 
@@ -383,5 +376,5 @@ def nearest_or_skip(surface: torch.Tensor, index: CloudIndex, threshold: float, 
     lead, (_, _, _, found) = _run(surface, index, threshold, erf, spf, True)
     out = torch.from_numpy(found)
     kept = out >= 0
-    out[kept] = torch.from_numpy(index.order)[out[kept]]
+    out[kept] = torch.from_numpy(index.tree.order)[out[kept]]
     return out.reshape(*lead, surface.shape[-2])

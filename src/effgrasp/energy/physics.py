@@ -93,9 +93,9 @@ class PhysicsEnergy:
             float rounding; SPF within 0.1 mm where a Top-K near-tie flips) instead of
             the culled torch lookups; CPU calls of the original forms search the nearest
             cloud points with `effgrasp.energy.original_kernel` (exact; it skips only
-            points that cannot change a term) instead of SciPy's k-d tree over every
-            point, once an object's cloud has been searched enough to repay building
-            its index. False: always the torch path and SciPy's tree.
+            points that cannot change a term) instead of searching every point, once
+            an object's cloud has been searched enough to repay building its index.
+            False: always the torch path and the search over every point.
 
     Raises:
         ConfigError: unknown variant, a negative or non-finite weight, non-positive
@@ -209,7 +209,8 @@ class PhysicsEnergy:
 
     def _original_index(self, obj, surface: torch.Tensor):
         """The compiled search's index of the object's cloud for this CPU call of the
-        original forms, or None (SciPy's tree: off, not on a CPU, or not yet worth building)."""
+        original forms, or None (search every point: off, not on a CPU, or not yet worth
+        building)."""
         if not (self.fused and surface.device.type == "cpu" and kernels.available()
                 and getattr(obj, "normals", None) is not None):
             return None
