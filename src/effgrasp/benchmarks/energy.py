@@ -9,7 +9,8 @@ Two state sets on a mug, each (n_grasps, n_proposals) as the guidance calls the 
   steps evaluate.
 
 For each set, the kinematics (`hand.point_sets`: forward kinematics, surface points,
-keypoints) and both energy variants are timed interleaved, `repeats` rounds, medians;
+keypoints) and the energy calls are each timed back to back (after an untimed call),
+in two rounds over all of them, `repeats` calls each in all, medians;
 `*_over_kinematics` is the energy call's median over the kinematics' median.
 """
 
@@ -102,15 +103,19 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
                 surface = hand.point_sets(h).surface.reshape(-1, 3).double().numpy()
                 calls["scipy_search"] = lambda q=surface: scipy_tree.query(q, k=1, workers=-1)
             times: dict[str, list[float]] = {k: [] for k in calls}
-            for fn in calls.values():  # warm-up
-                fn()
-            for _ in range(repeats):  # interleaved: machine load hits every part alike
+            # Each call timed back to back after an untimed one, in two rounds over all
+            # calls (load drift hits every part alike). Timed right after a long call of
+            # another kind, the 10 ms kinematics measured up to 2x slower (its threads
+            # and caches gone cold), which flattered every ratio over it.
+            for _ in range(2):
                 for key, fn in calls.items():
-                    sync()
-                    start = time.perf_counter()
                     fn()
-                    sync()
-                    times[key].append(time.perf_counter() - start)
+                    for _ in range(max(1, (repeats + 1) // 2)):
+                        sync()
+                        start = time.perf_counter()
+                        fn()
+                        sync()
+                        times[key].append(time.perf_counter() - start)
             med = {k: statistics.median(v) for k, v in times.items()}
             row = {"kinematics_ms": 1e3 * med["kinematics"]}
             for v in energies:
