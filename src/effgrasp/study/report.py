@@ -106,32 +106,43 @@ def _paper_rows(study: str) -> str:
     return "\n".join(lines)
 
 
+def _nanmean(values: np.ndarray) -> float:
+    """Mean of the finite values, nan when there are none (without numpy's warning)."""
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else float("nan")
+
+
 def _plot_nfe(records: list[dict], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for method, style in (("flow_eff", "-o"), ("ddpm_grad", "--s")):
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    for method, marker, colour in (("flow_eff", "o", "tab:blue"), ("ddpm_grad", "s", "tab:green")):
         rows = sorted((r for r in records if r["params"].get("method") == method), key=lambda r: r["params"]["nfe"])
         if not rows:
             continue
         nfe = [r["params"]["nfe"] for r in rows]
         ms = [r["ms_per_grasp"] for r in rows]
-        suc = [np.nanmean(per_object_values(r, "suc6_pybullet")) for r in rows]
         pen = [r["sim"].get("pen_mm", np.nan) for r in rows]
+        lines = [(f"{method} Suc.6 ({engine})", [_nanmean(per_object_values(r, f"suc6_{engine}")) for r in rows],
+                  dict(linestyle=style, marker=marker, color=colour))
+                 for engine, style in (("pybullet", "-"), ("mujoco", ":"))]
+        lines.append((f"{method} Pen (mm)", pen, dict(linestyle="--", marker=marker, color=colour, alpha=0.4)))
         for ax, x in zip(axes, (nfe, ms)):
-            ax.plot(x, suc, style, label=f"{method} Suc.6 (pybullet)")
-            ax.plot(x, pen, style, alpha=0.5, label=f"{method} Pen (mm)")
+            for label, y, kwargs in lines:
+                if np.isfinite(y).any():  # a single-engine study has no MuJoCo line
+                    ax.plot(x, y, label=label, **kwargs)
     axes[0].set_xlabel("NFE")
     axes[1].set_xlabel("ms per grasp (sampling, CPU)")
     for ax in axes:
         ax.set_xscale("log")
         ax.set_ylabel("Suc.6 %  /  Pen mm")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8)  # below both panels: no curve hidden
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     _save(fig, path)
 
 
