@@ -30,7 +30,7 @@ PAPER_DEXGRASPNET = {
 }
 
 METRICS = (("suc6_pybullet", "Suc.6 pb"), ("suc6_mujoco", "Suc.6 MJ"), ("suc1_pybullet", "Suc.1 pb"),
-           ("valid_pybullet", "valid pb"), ("valid_mujoco", "valid MJ"))
+           ("suc1_mujoco", "Suc.1 MJ"), ("valid_pybullet", "valid pb"), ("valid_mujoco", "valid MJ"))
 
 
 def bootstrap_ci(values: np.ndarray, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
