@@ -230,13 +230,17 @@ if kernels.available():
             found[c] = count
             if cap > 0 and count <= cap:
                 m = 0
-                # few candidates: only the x-range within reach is read
-                first = np.searchsorted(X, cx - reach)
-                last = np.searchsorted(X, cx + reach, side="right")
+                # few candidates: only the x-range within reach is read (widened by a
+                # rounding margin, and the count taken from what was written, so that a
+                # list never holds an unwritten slot)
+                slack = 1e-9 * (1.0 + abs(cx) + reach)
+                first = np.searchsorted(X, cx - reach - slack)
+                last = np.searchsorted(X, cx + reach + slack, side="right")
                 for i in range(first, last):
-                    if _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, reach2, sx, sy, sz, s2, e0, e1, e2):
+                    if m < cap and _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, reach2, sx, sy, sz, s2, e0, e1, e2):
                         listed[c, m] = ids[i]
                         m += 1
+                found[c] = m
         return bound, safe, found, listed
 
 

@@ -194,10 +194,11 @@ class PhysicsEnergy:
         erf = torch.zeros(surface.shape[0], dtype=zero.dtype, device=zero.device)
         spf = erf
         if rows.numel():
-            dist = torch.linalg.vector_norm(p - obj_points[near], dim=-1)
+            offset = p - obj_points[near]
+            dist = torch.linalg.vector_norm(offset, dim=-1)
             if self.use_erf:
                 normals = obj.normals.to(p)
-                signed = ((p - obj_points[near]) * normals[near]).sum(-1)
+                signed = (offset * normals[near]).sum(-1)
                 erf = erf.scatter_reduce(0, rows, torch.relu(-signed), "amax", include_self=True)
             if self.use_spf:
                 close = (dist < self.spf_threshold).to(dist.dtype)
@@ -224,10 +225,11 @@ class PhysicsEnergy:
             erf, spf = original_kernel.original_terms(surface, index, self.spf_threshold, self.use_erf, self.use_spf)
             return ((erf.reshape(zero.shape) if self.use_erf else zero),
                     (spf.reshape(zero.shape) if self.use_spf else zero))
-        found = original_kernel.nearest_or_skip(surface, index, self.spf_threshold, self.use_erf, self.use_spf)
         flat = surface.reshape(-1, surface.shape[-2], 3)
-        rows, cols = (found.reshape(flat.shape[:2]) >= 0).nonzero(as_tuple=True)
-        near = found.reshape(flat.shape[:2])[rows, cols]
+        found = original_kernel.nearest_or_skip(surface, index, self.spf_threshold, self.use_erf,
+                                                self.use_spf).reshape(flat.shape[:2])
+        rows, cols = (found >= 0).nonzero(as_tuple=True)
+        near = found[rows, cols]
         return self._original_scatter(obj, flat, rows, flat[rows, cols], near, obj_points, zero)
 
     def _use_kernel(self, obj, h: torch.Tensor) -> bool:
