@@ -6,6 +6,8 @@ points, and only skip points that could change neither term.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -24,8 +26,14 @@ def hand() -> ShadowHand:
     return ShadowHand(n_surface_points=2048)
 
 
-@pytest.fixture(scope="module", params=["mug", "torus", "box"])
+@pytest.fixture(scope="module", params=["mug", "torus", "box", "duck"])
 def shape(request):
+    if request.param == "duck":  # a real mesh (pybullet_data), whose normals DGA's sign reads as they come
+        import pybullet_data
+
+        from effgrasp.objects import ObjectModel
+
+        return ObjectModel.from_file(Path(pybullet_data.getDataPath()) / "duck.obj", scale=0.05)
     return make_object(request.param, seed=0)
 
 
