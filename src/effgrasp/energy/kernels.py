@@ -26,6 +26,7 @@ import threading
 import numpy as np
 import torch
 
+from ..objects import kdtree
 from .cull import Candidates
 
 __all__ = ["available", "sdf_extremes", "warm_up", "warm_up_in_background"]
@@ -175,7 +176,7 @@ def sdf_extremes(points: torch.Tensor, grid, top_k: int | None) -> tuple[torch.T
     upper = np.asarray(grid.upper, dtype=np.float64)
     res = np.array([values.shape[2], values.shape[1], values.shape[0]], dtype=np.float64)  # x, y, z
     scale = (res - 1.0) / np.maximum(upper - lower, 1e-12)
-    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    kdtree.set_threads(torch.get_num_threads())
     # (N, B, 3) view: the posed points' own layout (a view of other layouts is read strided)
     array = flat.detach().transpose(0, 1).numpy()
     depth, top_val, idx = _extremes(array, values, lower, upper, scale, k, top_k is not None,

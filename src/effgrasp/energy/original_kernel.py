@@ -334,7 +334,7 @@ def cloud_index(points: torch.Tensor, normals: torch.Tensor) -> CloudIndex:
 def _run(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool, spf: bool, want_index: bool):
     lead, n = surface.shape[:-2], surface.shape[-2]
     flat = surface.detach().reshape(-1, n, 3)
-    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    kdtree.set_threads(torch.get_num_threads())
     array = flat.transpose(0, 1).numpy()  # (N, B, 3): the posed points' own layout
     t, near, far = index.tree, index.near, index.far
     return lead, _terms(array, t.points, index.normals, t.node_lo, t.node_hi, t.left, t.right, t.start, t.end,

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["KDTree", "available", "build", "query"]
+__all__ = ["KDTree", "available", "build", "query", "set_threads"]
 
 try:  # numba compiles on first use (cached on disk afterwards)
     import numba
@@ -36,6 +36,14 @@ LEAF_SIZE = 8
 def available() -> bool:
     """Whether the compiled tree can run here."""
     return _NUMBA
+
+
+def set_threads(threads: int) -> None:
+    """Run numba's parallel loops (this tree's and the energy kernels') on `threads`
+    threads, within numba's pool (callers pass torch's thread count, so the compiled
+    parts use the cores torch was told to). A no-op without numba."""
+    if _NUMBA:
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
 
 
 @dataclass(frozen=True)
@@ -173,6 +181,6 @@ def query(tree: KDTree, queries: np.ndarray, threads: int | None = None) -> np.n
         raise RuntimeError("effgrasp.objects.kdtree needs numba")
     queries = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
     if threads is not None:
-        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+        set_threads(threads)
     return _query(queries, tree.points, tree.node_lo, tree.node_hi, tree.left, tree.right, tree.start, tree.end,
                   tree.order)
