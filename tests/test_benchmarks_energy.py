@@ -50,16 +50,16 @@ def test_part_timers_keep_the_fused_kernel_and_restore_what_was_there(monkeypatc
     obj = make_object("box", seed=0)
     h = near_states(hand, obj, 2, 4)
     calls = []
-    real = kernels.sdf_extremes
-    monkeypatch.setattr(kernels, "sdf_extremes", lambda *a, **k: calls.append(1) or real(*a, **k))
-    counted = kernels.sdf_extremes
+    real = kernels.posed_extremes
+    monkeypatch.setattr(kernels, "posed_extremes", lambda *a, **k: calls.append(1) or real(*a, **k))
+    counted = kernels.posed_extremes
     had_own = "sdf" in vars(ObjectModel)
     timers = PartTimers()
     timers.wrap("sdf", type(obj), "sdf")
-    timers.wrap("sdf", kernels, "sdf_extremes")
+    timers.wrap("sdf", kernels, "posed_extremes")
     with torch.no_grad(), timers.active():
         PhysicsEnergy()(hand, obj, h)
     assert calls and timers.seconds["sdf"] > 0 and timers.calls["sdf"] >= 1
     timers.unwrap()
-    assert kernels.sdf_extremes is counted and ("sdf" in vars(ObjectModel)) == had_own
+    assert kernels.posed_extremes is counted and ("sdf" in vars(ObjectModel)) == had_own
     assert "sdf" not in vars(obj)

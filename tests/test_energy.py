@@ -331,39 +331,50 @@ def test_kernel_warm_up_loads_the_signature_the_guidance_calls(hand2048: ShadowH
     from effgrasp.energy import kernels
 
     seen = []
-    real = kernels._extremes
+    real = kernels._posed
     try:
-        kernels._extremes = lambda points, *rest: seen.append(numba.typeof(points)) or real(points, *rest)
+        kernels._posed = lambda *args: seen.append(tuple(numba.typeof(a) for a in args)) or real(*args)
         kernels.warm_up()
         with torch.no_grad():
             PhysicsEnergy()(hand2048, mug, _random_grasps(hand2048, (2, 3), seed=4))
     finally:
-        kernels._extremes = real
+        kernels._posed = real
     assert len(seen) == 2 and seen[0] == seen[1], seen
     thread = kernels.warm_up_in_background()
     thread.join(timeout=60)
     assert not thread.is_alive()
 
 
-def test_kernel_skip_of_outside_points_changes_nothing(hand2048: ShadowHand, mug: ObjectModel,
-                                                      monkeypatch: pytest.MonkeyPatch) -> None:
-    """Points outside the grid's box are skipped once the Top-K is full and they cannot
-    enter it; depth and Top-K must equal the kernel's full pass, and the skip must
-    actually apply to these states (many points outside the box)."""
+@pytest.mark.parametrize("states", ["random", "near"])
+@pytest.mark.parametrize("erf, top_k", [(True, 20), (False, 20), (True, None), (True, 1)])
+def test_posed_kernel_equals_every_point_looked_up(hand2048: ShadowHand, mug: ObjectModel, states: str,
+                                                   erf: bool, top_k: int | None) -> None:
+    """The kernel poses the surface points itself and reads only those the sphere bounds
+    cannot rule out: its depth and Top-K must equal those of every posed point looked
+    up with `obj.sdf`, its points must be the kinematics' points, and it must actually
+    skip points on these states."""
+    from effgrasp.benchmarks.energy import near_states, random_states
     from effgrasp.energy import kernels
 
-    h = _random_grasps(hand2048, (64,), seed=11)
+    h = (random_states(hand2048, 128, seed=5) if states == "random"
+         else near_states(hand2048, mug, 4, 32, seed=5).reshape(128, -1))
     with torch.no_grad():
-        pts = hand2048.point_sets(h).surface
-    mug.sdf(pts[:1, :1])  # builds the grid
-    grid = mug.sdf_grid
-    lower = torch.as_tensor(grid.lower, dtype=pts.dtype)
-    upper = torch.as_tensor(grid.upper, dtype=pts.dtype)
-    assert float(((pts < lower) | (pts > upper)).any(-1).float().mean()) > 0.2
-    assert kernels._boundary_nonnegative(grid.values.numpy())
-    skip = kernels.sdf_extremes(pts, grid, 20)
-    monkeypatch.setattr(kernels, "_boundary_nonnegative", lambda values: False)
-    full = kernels.sdf_extremes(pts, grid, 20)
-    assert torch.equal(full[0], skip[0])
-    assert torch.equal(full[1].values, skip[1].values)
-    assert torch.equal(full[1].index, skip[1].index)
+        ps = hand2048.point_sets(h)
+        full = mug.sdf(ps.surface)  # (B, N)
+        depth, top, read = kernels.posed_extremes(hand2048.cluster_layout(), ps.link_rotations,
+                                                  ps.link_translations, mug.sdf_grid, top_k, erf=erf, counts=True)
+    n = hand2048.n_surface_points
+    assert 0 < float(read.float().mean()) < 0.5 * n, "the culling should skip most points"
+    if erf:
+        assert torch.allclose(depth, torch.relu(-full).amax(-1), atol=1e-6, rtol=0)
+        assert float(depth.max()) > 0 or states == "random"
+    else:
+        assert torch.equal(depth, torch.zeros_like(depth))
+    if top_k is None:
+        assert top is None
+        return
+    want = full.abs().topk(top_k, dim=-1, largest=False).values
+    assert torch.allclose(top.values.sort(-1).values, want, atol=1e-6, rtol=0)
+    assert torch.allclose(top.values, full.abs().gather(-1, top.index), atol=1e-6, rtol=0)
+    posed = torch.gather(ps.surface, 1, top.index.unsqueeze(-1).expand(-1, -1, 3))
+    assert torch.allclose(top.points, posed, atol=1e-6, rtol=0)

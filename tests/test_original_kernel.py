@@ -37,11 +37,16 @@ def shape(request):
     return make_object(request.param, seed=0)
 
 
-def _points(hand: ShadowHand, obj, which: str) -> torch.Tensor:
-    """(4, 64, 2048, 3) hand points of the energy benchmark's state sets."""
+def _posed(hand: ShadowHand, obj, which: str):
+    """`HandPoints` of the energy benchmark's state sets, (4, 64) states of 2048 points."""
     h = random_states(hand, 256, seed=2).reshape(4, 64, -1) if which == "random" else near_states(hand, obj, 4, 64, seed=2)
     with torch.no_grad():
-        return hand.point_sets(h).surface
+        return hand.point_sets(h)
+
+
+def _points(hand: ShadowHand, obj, which: str) -> torch.Tensor:
+    """(4, 64, 2048, 3) hand points of the energy benchmark's state sets."""
+    return _posed(hand, obj, which).surface
 
 
 def _truth(obj, pts: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
@@ -55,9 +60,12 @@ def _truth(obj, pts: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.parametrize("which", ["near", "random"])
 def test_terms_equal_the_search_over_every_point(hand: ShadowHand, shape, which: str) -> None:
-    pts = _points(hand, shape, which)
+    posed = _posed(hand, shape, which)
+    pts = posed.surface
     index = original_kernel.cloud_index(shape.points, shape.normals)
-    erf, spf = original_kernel.original_terms(pts, index, 0.02)
+    erf, spf = original_kernel.original_terms(hand.cluster_layout(), posed.link_rotations, posed.link_translations,
+                                              index, 0.02)
+    erf, spf = erf.reshape(pts.shape[:-2]), spf.reshape(pts.shape[:-2])
     dist, near = terms.nearest_point_distance(pts, shape.points)
     ref_erf = terms.erf_original(pts, shape.points, shape.normals, nearest=near)
     ref_spf = terms.spf_original(pts, shape.points, 0.02, distance=dist)
@@ -88,9 +96,10 @@ def test_skipped_points_could_change_neither_term(hand: ShadowHand, shape, which
     np.testing.assert_allclose(got, dist[~skipped], rtol=0, atol=1e-12)  # ties may pick another point
 
 
-def test_candidate_lists_hold_the_nearest_point_of_any_point_in_their_cell(shape) -> None:
+@pytest.mark.parametrize("which", ["near", "far"])
+def test_candidate_lists_hold_the_nearest_point_of_any_point_in_their_cell(shape, which: str) -> None:
     index = original_kernel.cloud_index(shape.points, shape.normals)
-    field = index.near
+    field = getattr(index, which)
     rng = np.random.default_rng(0)
     counts = np.diff(field.offsets)
     listed = np.flatnonzero(counts > 0)
@@ -102,7 +111,8 @@ def test_candidate_lists_hold_the_nearest_point_of_any_point_in_their_cell(shape
     best = np.array([np.linalg.norm(index.tree.points[field.candidates[field.offsets[c]:field.offsets[c + 1]]] - q,
                                     axis=-1).min() for c, q in zip(cells, p)])
     np.testing.assert_allclose(best, dist, rtol=0, atol=1e-12)
-    assert counts[listed].mean() < 16, "near the surface a cell's list should be short"
+    if which == "near":
+        assert counts[listed].mean() < 16, "near the surface a cell's list should be short"
 
 
 def test_a_cloud_gets_its_index_once_searched_enough(monkeypatch) -> None:
@@ -120,10 +130,8 @@ def test_energy_values_and_gradients_match_the_scipy_search(hand: ShadowHand) ->
     obj = make_object("mug", seed=0)
     h = near_states(hand, obj, 2, 64, seed=4)
     fast, slow = PhysicsEnergy(variant="original"), PhysicsEnergy(variant="original", fused=False)
-    with torch.no_grad():
-        pts = hand.point_sets(h).surface
     original_kernel.cloud_index(obj.points, obj.normals)  # built: every call takes it
-    assert fast._original_index(obj, pts) is not None and slow._original_index(obj, pts) is None
+    assert fast._original_index(hand, obj, h) is not None and slow._original_index(hand, obj, h) is None
     with torch.no_grad():
         a, b = fast(hand, obj, h), slow(hand, obj, h)
     for name in ("erf", "spf", "srf", "total"):

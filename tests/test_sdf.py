@@ -208,6 +208,13 @@ def test_lipschitz_bound_holds_inside_outside_and_across_the_box(sphere: ObjectM
         q = p + 0.01 * torch.randn(p.shape, generator=torch.Generator().manual_seed(1))
         gap = (obj.sdf(p) - obj.sdf(q)).abs() - lip * (p - q).norm(dim=-1)
         assert float(gap.max()) <= 1e-6
+        # The bound is per cell (issue 12): check the field's gradient at many points,
+        # which random pairs rarely align with; it reaches most of the bound somewhere.
+        x = points_in_box(grid.lower - 0.02, grid.upper + 0.02, 200_000).requires_grad_(True)
+        (grad,) = torch.autograd.grad(obj.sdf(x).sum(), x)
+        steepest = float(grad.norm(dim=-1).max())
+        assert steepest <= lip + 1e-4, (steepest, lip)
+        assert steepest >= 0.75 * lip, (steepest, lip)
 
 
 def test_grid_error_bound_against_exact_distances(sphere: ObjectModel) -> None:

@@ -7,11 +7,14 @@ unguided and with `EnergyFieldGuidance` (K = 64, sigma_local 0.05, tau 0.05, s =
 by timers switched on around the parts (`PartTimers`):
 
 - network: every velocity evaluation (the U-Net forward; the encoder is timed apart);
-- kinematics: `hand.point_sets` (forward kinematics, surface points, keypoints, spheres);
-- sdf: the grid reads: `kernels.sdf_extremes` (the fused kernel that gradient-free CPU
-  calls take) and every `obj.sdf` lookup (the culled torch path elsewhere);
-- rest: the call minus those (nearest-point search of the SPF's Top-K, culling
-  bookkeeping, SRF, proposals and weights).
+- kinematics: `hand.point_sets` (forward kinematics and keypoints; the surface points
+  and spheres where the caller asks for them: the fused kernel poses its own);
+- sdf: the grid reads: `kernels.posed_extremes` (the fused kernel that gradient-free
+  CPU calls take: posing and culling the surface points, their grid reads and the
+  nearest-point search of the SPF's Top-K) and every `obj.sdf` lookup (the culled
+  torch path elsewhere);
+- rest: the call minus those (SRF, hand centre, proposals and weights; on the torch
+  path the Top-K's nearest-point search and the culling bookkeeping).
 
 The timers wrap the class's `sdf` method, not the object's: an `sdf` set on the object
 itself means "a user's own field" to `PhysicsEnergy`, which then leaves the fused kernel
@@ -175,7 +178,7 @@ def run(device: str = "cpu", batches: tuple[int, ...] = (16, 64), nfes: tuple[in
     timers.wrap("encoder", net, "encode")
     timers.wrap("kinematics", hand, "point_sets")
     timers.wrap("sdf", type(obj), "sdf")
-    timers.wrap("sdf", kernels, "sdf_extremes")
+    timers.wrap("sdf", kernels, "posed_extremes")
     out: dict = {"device": device, "model": model, "object": obj_name, "object_points_net": n_points,
                  "num_proposals": num_proposals, "n_surface_points": hand.n_surface_points, "method": "euler",
                  "torch_threads": torch.get_num_threads(), "repeats": repeats}

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Candidates", "culled_surface_sdf", "SLACK"]
+__all__ = ["Candidates", "cell_error", "culled_surface_sdf", "grid_error", "SLACK"]
 
 #: Metres added to every Lipschitz bound, far above the float32 rounding of the posed
 #: points (~1e-8 m) and of the interpolation, far below the energies' 1e-4 m tolerance.
@@ -61,10 +61,16 @@ class Candidates:
     Attributes:
         values: (..., W) SDF at the candidates, +inf in padding columns.
         index: (..., W) each candidate's index into the N surface points (0 in padding).
+        points: (..., W, 3) the candidates' positions, where the producer posed them
+            itself (`kernels.posed_extremes`); else None.
+        near: (...) the candidates' mean distance to the object's cloud, where the
+            producer searched it (`kernels.posed_extremes` with a cloud); else None.
     """
 
     values: torch.Tensor
     index: torch.Tensor
+    points: torch.Tensor | None = None
+    near: torch.Tensor | None = None
 
 
 def _rows(buf_t: torch.Tensor | None, pts: torch.Tensor, rows: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -248,14 +254,19 @@ def culled_surface_sdf(obj, hand, points, top_k: int | None, erf: bool = True) -
 
 
 def grid_error(obj) -> float:
-    """Largest |grid(p) - sdf_exact(p)| for p inside the grid's box: half a cell diagonal.
+    """Largest |grid(p) - sdf_exact(p)| for p inside the box of `obj.sdf_grid` (`cell_error`)."""
+    return cell_error(obj.sdf_grid)
+
+
+def cell_error(grid) -> float:
+    """Largest |grid(p) - sdf_exact(p)| for p inside an `SDFGrid`'s box: half a cell diagonal.
 
     The grid interpolates exact distances d(x_j) at the cell's corners with weights
     w_j, and d is 1-Lipschitz, so |sum_j w_j d(x_j) - d(p)| <= sum_j w_j |x_j - p|
     <= sqrt(sum_j w_j |x_j - p|^2) = sqrt(sum_a h_a^2 t_a (1 - t_a)) <= |h| / 2.
     Outside the box the extension is >= the exact distance minus the same amount.
     """
-    return 0.5 * float((obj.sdf_grid.spacing ** 2).sum() ** 0.5)
+    return 0.5 * float((grid.spacing ** 2).sum() ** 0.5)
 
 
 def points_below(obj, hand, points, reach: float) -> tuple[torch.Tensor, torch.Tensor]:

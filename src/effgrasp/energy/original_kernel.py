@@ -18,14 +18,15 @@ points that cannot change either term:
   - the cloud points that can be nearest to some point of V: |x - c| <= d_min + 2 h
     (triangle inequality) and V not wholly on s's side of the bisector of x and s
     (a linear test over the cell's box). The near field keeps this list when it has
-    at most `MAX_CANDIDATES` points (~5-9 on average): a point in such a cell scans
-    only its list;
+    at most `MAX_CANDIDATES` points (~5-9 on average), the far one at most
+    `FAR_CANDIDATES`: a point in such a cell scans only its list;
   - whether every such candidate has V on the outer side of its tangent plane
     (min over V of (p - x) . n_x >= 0): then DGA's penetration is 0 in V.
 
   A point in a cell whose bound is >= the SPF threshold counts in no SPF, and one in a
   sign-safe cell has no ERF: a point in a cell that is both is not searched at all.
-  Points outside both fields are searched in the tree.
+  The far field keeps lists of up to `FAR_CANDIDATES` points too. Points outside both
+  fields, or in a cell without a list, are searched in the tree.
 
 Every bound is exact (no tolerance): the terms equal the search over every point to
 float64 rounding; only a tie between two equally near cloud points can pick the other.
@@ -54,10 +55,13 @@ __all__ = ["BUILD_AFTER_QUERIES", "CellField", "CloudIndex", "cloud_index", "ind
 BUILD_AFTER_QUERIES = 1 << 22
 #: cell fields: cells per axis, and padding around the cloud's box, metres. The near
 #: field's cells (~4 mm on a 10 cm object) keep candidate lists of up to `MAX_CANDIDATES`
-#: points; the far field only skips.
+#: points, the far field's (~1.5 cm) of up to `FAR_CANDIDATES`: on random hands around
+#: the mug, 9 % of the points lie in far cells that are not sign-safe, and their tree
+#: searches (~165 ns each, the search ball centimetres wide) were half the kernel's time.
 NEAR_CELLS, NEAR_PADDING = 48, 0.05
 FAR_CELLS, FAR_PADDING = 32, 0.25
 MAX_CANDIDATES = 48
+FAR_CANDIDATES = 64
 
 numba = kernels.numba
 
@@ -93,7 +97,8 @@ class CloudIndex:
         normals: (P, 3) the points' outward unit normals, in the same order.
         near: the fine field over the cloud's box padded by `NEAR_PADDING`, with
             candidate lists.
-        far: the coarse field over the box padded by `FAR_PADDING`, without lists.
+        far: the coarse field over the box padded by `FAR_PADDING`, with candidate
+            lists of up to `FAR_CANDIDATES` points.
     """
 
     tree: kdtree.KDTree
@@ -114,17 +119,46 @@ if kernels.available():
             return (ix * cells + iy) * cells + iz
         return -1
 
+    @numba.njit(cache=True, inline="always")
+    def _search(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d,
+                near_lo, near_size, near_cells, near_bound, near_safe, near_offsets, near_candidates,
+                far_lo, far_size, far_cells, far_bound, far_safe, far_offsets, far_candidates,
+                threshold, want_erf, want_spf):
+        """Nearest cloud point (leaf order) of q and its squared distance, or (-1, inf)
+        where q's cell shows it changes neither term (bounds and lists: flat fields)."""
+        first, last, listed = 0, 0, near_candidates  # the cell's candidate list, if it has one
+        c = _cell(qx, qy, qz, near_lo, near_size, near_cells)
+        if c >= 0:
+            if (not want_spf or near_bound[c] >= threshold) and (not want_erf or near_safe[c]):
+                return -1, np.inf
+            first, last, listed = near_offsets[c], near_offsets[c + 1], near_candidates
+        else:
+            c = _cell(qx, qy, qz, far_lo, far_size, far_cells)
+            if c >= 0:
+                if (not want_spf or far_bound[c] >= threshold) and (not want_erf or far_safe[c]):
+                    return -1, np.inf
+                first, last, listed = far_offsets[c], far_offsets[c + 1], far_candidates
+        if last > first:  # every point that can be nearest is in the cell's list
+            at, d2 = -1, np.inf
+            for k in range(first, last):
+                i = listed[k]
+                dx, dy, dz = pts[i, 0] - qx, pts[i, 1] - qy, pts[i, 2] - qz
+                d = dx * dx + dy * dy + dz * dz
+                if d < d2:
+                    at, d2 = i, d
+            return at, d2
+        return kdtree.nearest_one(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d)
+
     @numba.njit(parallel=True, cache=True)
     def _terms(points, pts, nrm, lo, hi, left, right, start, end,
                near_lo, near_size, near_bound, near_safe, near_offsets, near_candidates,
-               far_lo, far_size, far_bound, far_safe,
+               far_lo, far_size, far_bound, far_safe, far_offsets, far_candidates,
                threshold, want_erf, want_spf, want_index):  # pragma: no cover - compiled
         # points: (N, B, 3) point-major, as HandModel poses them; blocks of grasps keep the
         # reads in memory order while each grasp walks its points in order (warm start).
         n, b = points.shape[0], points.shape[1]
         near_cells, far_cells = near_bound.shape[0], far_bound.shape[0]
-        near_bound_flat, near_safe_flat = near_bound.ravel(), near_safe.ravel()
-        far_bound_flat, far_safe_flat = far_bound.ravel(), far_safe.ravel()
+        nb, ns, fb, fs = near_bound.ravel(), near_safe.ravel(), far_bound.ravel(), far_safe.ravel()
         erf = np.zeros(b, dtype=np.float64)
         total = np.zeros(b, dtype=np.float64)
         count = np.zeros(b, dtype=np.float64)
@@ -138,28 +172,12 @@ if kernels.available():
             for j in range(n):
                 for g in range(g0, g1):
                     qx, qy, qz = float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2])
-                    listed = False
-                    c = _cell(qx, qy, qz, near_lo, near_size, near_cells)
-                    if c >= 0:
-                        if (not want_spf or near_bound_flat[c] >= threshold) and (not want_erf or near_safe_flat[c]):
-                            continue
-                        listed = near_offsets[c + 1] > near_offsets[c]
-                    else:
-                        c = _cell(qx, qy, qz, far_lo, far_size, far_cells)
-                        if c >= 0 and (not want_spf or far_bound_flat[c] >= threshold) and (
-                                not want_erf or far_safe_flat[c]):
-                            continue
-                    if listed:  # every point that can be nearest is in the cell's list
-                        at, d2 = -1, np.inf
-                        for k in range(near_offsets[c], near_offsets[c + 1]):
-                            i = near_candidates[k]
-                            dx, dy, dz = pts[i, 0] - qx, pts[i, 1] - qy, pts[i, 2] - qz
-                            d = dx * dx + dy * dy + dz * dz
-                            if d < d2:
-                                at, d2 = i, d
-                    else:
-                        at, d2 = kdtree.nearest_one(qx, qy, qz, guess[g - g0], pts, lo, hi, left, right, start, end,
-                                          stack, stack_d)
+                    at, d2 = _search(qx, qy, qz, guess[g - g0], pts, lo, hi, left, right, start, end, stack, stack_d,
+                                     near_lo, near_size, near_cells, nb, ns, near_offsets, near_candidates,
+                                     far_lo, far_size, far_cells, fb, fs, far_offsets, far_candidates,
+                                     threshold, want_erf, want_spf)
+                    if at < 0:
+                        continue
                     guess[g - g0] = at
                     if want_index:
                         index[g, j] = at
@@ -174,6 +192,47 @@ if kernels.available():
                             total[g] += d
                             count[g] += 1.0
         return erf, total, count, index
+
+    @numba.njit(parallel=True, cache=True)
+    def _posed_terms(pose, local, link_start, pts, nrm, lo, hi, left, right, start, end,
+                     near_lo, near_size, near_bound, near_safe, near_offsets, near_candidates,
+                     far_lo, far_size, far_bound, far_safe, far_offsets, far_candidates,
+                     threshold, want_erf, want_spf):  # pragma: no cover - compiled
+        # `_terms` with each grasp's points posed here from its link poses (B, L, 12) and
+        # the link-frame points (N, 3) (link l's rows link_start[l]:link_start[l + 1]),
+        # grasp by grasp: no posed-point buffer to write and read back.
+        b, n_links = pose.shape[0], pose.shape[1]
+        near_cells, far_cells = near_bound.shape[0], far_bound.shape[0]
+        nb, ns, fb, fs = near_bound.ravel(), near_safe.ravel(), far_bound.ravel(), far_safe.ravel()
+        erf = np.zeros(b, dtype=np.float64)
+        total = np.zeros(b, dtype=np.float64)
+        count = np.zeros(b, dtype=np.float64)
+        for g in numba.prange(b):
+            stack = np.empty(128, dtype=np.int64)
+            stack_d = np.empty(128, dtype=np.float64)
+            guess, e, tot, cnt = 0, 0.0, 0.0, 0.0
+            for link in range(n_links):
+                for j in range(link_start[link], link_start[link + 1]):
+                    qx, qy, qz = kernels._pose(pose, g, link, local[j, 0], local[j, 1], local[j, 2])
+                    at, d2 = _search(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d,
+                                     near_lo, near_size, near_cells, nb, ns, near_offsets, near_candidates,
+                                     far_lo, far_size, far_cells, fb, fs, far_offsets, far_candidates,
+                                     threshold, want_erf, want_spf)
+                    if at < 0:
+                        continue
+                    guess = at
+                    if want_erf:
+                        signed = (qx - pts[at, 0]) * nrm[at, 0] + (qy - pts[at, 1]) * nrm[at, 1] + \
+                            (qz - pts[at, 2]) * nrm[at, 2]
+                        if -signed > e:
+                            e = -signed
+                    if want_spf:
+                        d = np.sqrt(d2)
+                        if d < threshold:
+                            tot += d
+                            cnt += 1.0
+            erf[g], total[g], count[g] = e, tot, cnt
+        return erf, total, count
 
     @numba.njit(cache=True, inline="always")
     def _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, reach2, sx, sy, sz, s2, e0, e1, e2):
@@ -264,7 +323,7 @@ def _cell_field(points: np.ndarray, normals: np.ndarray, padding: float, cells: 
     np.cumsum(counts, out=offsets[1:])
     candidates = listed[np.arange(max(cap, 1))[None, :] < counts[:, None]] if cap > 0 else np.zeros(0, np.int64)
     shape = (cells, cells, cells)
-    return CellField(lo, size, bound.reshape(shape), safe.reshape(shape), offsets, np.ascontiguousarray(candidates))
+    return CellField(lo, size, bound.reshape(shape), safe.reshape(shape), offsets, np.ascontiguousarray(candidates, dtype=np.int32))
 
 
 def _build(points: np.ndarray, normals: np.ndarray) -> CloudIndex:
@@ -272,7 +331,7 @@ def _build(points: np.ndarray, normals: np.ndarray) -> CloudIndex:
     # Fields over the leaf-ordered cloud, so candidate lists index the kernels' arrays.
     nrm = np.ascontiguousarray(normals[tree.order])
     near = _cell_field(tree.points, nrm, NEAR_PADDING, NEAR_CELLS, MAX_CANDIDATES)
-    far = _cell_field(tree.points, nrm, FAR_PADDING, FAR_CELLS, 0)
+    far = _cell_field(tree.points, nrm, FAR_PADDING, FAR_CELLS, FAR_CANDIDATES)
     return CloudIndex(tree, nrm, near, far)
 
 
@@ -339,25 +398,38 @@ def _run(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool, 
     t, near, far = index.tree, index.near, index.far
     return lead, _terms(array, t.points, index.normals, t.node_lo, t.node_hi, t.left, t.right, t.start, t.end,
                         near.lo, near.size, near.bound, near.sign_safe, near.offsets, near.candidates,
-                        far.lo, far.size, far.bound, far.sign_safe, float(threshold), erf, spf, want_index)
+                        far.lo, far.size, far.bound, far.sign_safe, far.offsets, far.candidates, float(threshold), erf,
+                        spf, want_index)
 
 
-def original_terms(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool = True,
-                   spf: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
-    """DGA's ERF and SPF of hand points, without autograd (`terms.erf_original`, `spf_original`).
+def original_terms(layout, rotations: torch.Tensor, translations: torch.Tensor, index: CloudIndex,
+                   threshold: float, erf: bool = True, spf: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """DGA's ERF and SPF of posed hands, without autograd (`terms.erf_original`, `spf_original`).
+
+    The kernel poses each hand's surface points itself, as `kernels.posed_extremes` does.
 
     Args:
-        surface: (..., N, 3) hand surface points on the CPU.
+        layout: the hand's `ClusterLayout` (`HandModel.cluster_layout()`).
+        rotations: (L, B, 3, 3) link rotations on the CPU (`HandPoints.link_rotations`).
+        translations: (L, B, 3) link translations (`HandPoints.link_translations`), metres.
         index: the object cloud's `cloud_index`.
         threshold: the SPF's distance threshold, m (DGA: 0.02).
         erf, spf: which terms to compute (the other is returned as zeros).
 
     Returns:
-        erf (...) = max_j ReLU(-(p_j - x_j) . n_j) and spf (...) = mean distance of the
-        points nearer than `threshold` (sum / (count + 1e-5)), in the points' dtype.
+        erf (B,) = max_j ReLU(-(p_j - x_j) . n_j) and spf (B,) = mean distance of the
+        points nearer than `threshold` (sum / (count + 1e-5)), in the rotations' dtype.
     """
-    lead, (e, total, count, _) = _run(surface, index, threshold, erf, spf, False)
-    as_out = lambda a: torch.from_numpy(a).to(surface.dtype).reshape(lead)  # noqa: E731
+    kdtree.set_threads(torch.get_num_threads())
+    pose = kernels.link_pose_array(rotations, translations)
+    link_start = np.zeros(int(rotations.shape[0]) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(layout.point_link, minlength=int(rotations.shape[0])), out=link_start[1:])
+    t, near, far = index.tree, index.near, index.far
+    e, total, count = _posed_terms(pose, layout.points, link_start, t.points, index.normals, t.node_lo, t.node_hi,
+                                   t.left, t.right, t.start, t.end, near.lo, near.size, near.bound, near.sign_safe,
+                                   near.offsets, near.candidates, far.lo, far.size, far.bound, far.sign_safe,
+                                   far.offsets, far.candidates, float(threshold), erf, spf)
+    as_out = lambda a: torch.from_numpy(a).to(rotations.dtype)  # noqa: E731
     return as_out(e), as_out(total / (count + 1e-5))
 
 

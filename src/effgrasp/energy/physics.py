@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from ..errors import ConfigError
+from ..objects.surface import cloud_tree
 from . import kernels, original_kernel, terms
 from .cull import SLACK, culled_surface_sdf, grid_error, points_below
 
@@ -208,21 +209,25 @@ class PhysicsEnergy:
         shape = zero.shape
         return (erf.reshape(shape) if self.use_erf else zero), (spf.reshape(shape) if self.use_spf else zero)
 
-    def _original_index(self, obj, surface: torch.Tensor):
+    def _original_index(self, hand, obj, h: torch.Tensor):
         """The compiled search's index of the object's cloud for this CPU call of the
-        original forms, or None (search every point: off, not on a CPU, or not yet worth
-        building)."""
-        if not (self.fused and surface.device.type == "cpu" and kernels.available()
+        original forms on states `h`, or None (search every point: off, not on a CPU, or
+        not yet worth building)."""
+        if not (self.fused and h.device.type == "cpu" and kernels.available()
                 and getattr(obj, "normals", None) is not None):
             return None
-        return original_kernel.index_when_worth_it(obj.points, obj.normals, surface[..., 0].numel())
+        return original_kernel.index_when_worth_it(obj.points, obj.normals, h[..., 0].numel() * hand.n_surface_points)
 
-    def _original_compiled(self, index, surface: torch.Tensor, obj, obj_points: torch.Tensor, zero: torch.Tensor):
-        """DGA's ERF and SPF through `original_kernel`: in the kernel without autograd;
-        with it, the kernel's nearest points and torch's distances (same values, and the
-        gradients of the search over every point: a skipped point adds nothing)."""
-        if not (torch.is_grad_enabled() and surface.requires_grad):
-            erf, spf = original_kernel.original_terms(surface, index, self.spf_threshold, self.use_erf, self.use_spf)
+    def _original_compiled(self, index, hand, pts, obj, obj_points: torch.Tensor, zero: torch.Tensor):
+        """DGA's ERF and SPF through `original_kernel`: in the kernel without autograd
+        (which poses the points itself); with it, the kernel's nearest points and torch's
+        distances (same values, and the gradients of the search over every point: a
+        skipped point adds nothing)."""
+        surface = pts.surface
+        if surface is None or not (torch.is_grad_enabled() and surface.requires_grad):
+            erf, spf = original_kernel.original_terms(hand.cluster_layout(), pts.link_rotations,
+                                                      pts.link_translations, index, self.spf_threshold,
+                                                      self.use_erf, self.use_spf)
             return ((erf.reshape(zero.shape) if self.use_erf else zero),
                     (spf.reshape(zero.shape) if self.use_spf else zero))
         flat = surface.reshape(-1, surface.shape[-2], 3)
@@ -244,17 +249,19 @@ class PhysicsEnergy:
         return isinstance(obj, ObjectModel) and "sdf" not in vars(obj) and kernels.available()
 
     def _fused(self, hand, obj, h: torch.Tensor) -> EnergyTerms:
-        """`__call__` through `kernels.sdf_extremes`: the same terms, one pass over the grid."""
+        """`__call__` through `kernels.posed_extremes`: the same terms, the surface points
+        posed and culled inside the kernel (the kinematics pose only the keypoints)."""
         with torch.no_grad():
-            pts = hand.point_sets(h)
+            pts = hand.point_sets(h, surface=False)
             zero = torch.zeros(pts.palm.shape[:-1], dtype=pts.palm.dtype, device=pts.palm.device)
-            depth, top = kernels.sdf_extremes(pts.surface, obj.sdf_grid, self.top_k if self.use_spf else None)
-            erf = depth.to(zero.dtype) if self.use_erf else zero
+            obj_points = obj.points.to(zero.device, zero.dtype)
+            depth, top = kernels.posed_extremes(hand.cluster_layout(), pts.link_rotations, pts.link_translations,
+                                                obj.sdf_grid, self.top_k if self.use_spf else None,
+                                                erf=self.use_erf, cloud=cloud_tree(obj_points) if self.use_spf else None)
+            erf = depth.reshape(zero.shape) if self.use_erf else zero
             spf = srf = zero
-            if self.use_spf:
-                obj_points = obj.points.to(pts.surface.device, pts.surface.dtype)
-                spf = terms.spf_eff(pts.surface, top.values, _hand_centre(hand, pts), obj_points,
-                                    obj_points.mean(dim=0), self.top_k, index=top.index)
+            if self.use_spf:  # Eq. 8 as `terms.spf_eff` computes it, the Top-K's cloud distances searched in the kernel
+                spf = (_hand_centre(hand, pts) - obj_points.mean(dim=0)).norm(dim=-1) + top.near.reshape(zero.shape)
             if self.use_srf:
                 srf = terms.srf_eff(pts.keypoints, hand.keypoint_pair_mask, self.tau_self)
             total = self.w_erf * erf + self.w_spf * spf + self.w_srf * srf
@@ -270,9 +277,13 @@ class PhysicsEnergy:
             return self._fused(hand, obj, h)
         cull = (self.use_erf or self.use_spf) and _can_cull(hand, obj) and (
             self.variant == "eff" or self.original_reach is not None)
-        pts = hand.point_sets(h, spheres=True) if cull else hand.point_sets(h)
+        index = None  # the original forms' compiled search, which poses the points itself without autograd
+        if self.variant == "original" and (self.use_erf or self.use_spf) and self._original_reach(hand, obj) is None:
+            index = self._original_index(hand, obj, h)
+        posed_only = index is not None and not (torch.is_grad_enabled() and h.requires_grad)
+        pts = hand.point_sets(h, spheres=cull, surface=not posed_only)
         zero = torch.zeros(pts.palm.shape[:-1], dtype=pts.palm.dtype, device=pts.palm.device)
-        obj_points = obj.points.to(pts.surface.device, pts.surface.dtype)
+        obj_points = obj.points.to(zero.device, zero.dtype)
         erf = spf = srf = zero
         if self.variant == "eff":
             centre = _hand_centre(hand, pts) if self.use_spf else None
@@ -294,8 +305,8 @@ class PhysicsEnergy:
         else:
             if (self.use_erf or self.use_spf) and self._original_reach(hand, obj) is not None:
                 erf, spf = self._original_culled(hand, obj, pts, obj_points, zero)
-            elif (self.use_erf or self.use_spf) and (index := self._original_index(obj, pts.surface)) is not None:
-                erf, spf = self._original_compiled(index, pts.surface, obj, obj_points, zero)
+            elif index is not None:
+                erf, spf = self._original_compiled(index, hand, pts, obj, obj_points, zero)
             elif self.use_erf or self.use_spf:  # one nearest-point search for both terms
                 dist, near = terms.nearest_point_distance(pts.surface, obj_points)
                 if self.use_erf:

@@ -2,10 +2,11 @@
 
 from .assets import load_shadowhand_assets, shadowhand_mjcf_path
 from .description import HandDescription, KeypointSpec, from_gymnasium_mjcf, from_urdf
-from .model import DEFAULT_TRANSLATION_BOUNDS, HandModel, HandPoints, ShadowHand
+from .model import DEFAULT_TRANSLATION_BOUNDS, ClusterLayout, HandModel, HandPoints, ShadowHand
 from .rotation import axis_angle_to_matrix, matrix_to_rot6d, random_rotation_matrix, rot6d_to_matrix
 
 __all__ = [
+    "ClusterLayout",
     "DEFAULT_TRANSLATION_BOUNDS",
     "HandDescription",
     "HandModel",

@@ -19,7 +19,7 @@ from .description import HandDescription, from_gymnasium_mjcf, from_urdf
 from .normalization import denormalize, normalize
 from .rotation import matrix_to_rot6d, rot6d_to_matrix
 
-__all__ = ["HandModel", "HandPoints", "ShadowHand", "DEFAULT_TRANSLATION_BOUNDS"]
+__all__ = ["ClusterLayout", "HandModel", "HandPoints", "ShadowHand", "DEFAULT_TRANSLATION_BOUNDS"]
 
 #: Default translation bounds (metres, per axis) for normalisation when no dataset
 #: bounds are given: the root frame sits ~8 cm behind the palm centre and objects are
@@ -52,20 +52,55 @@ class HandPoints:
     """Point sets of posed hands (object frame, metres).
 
     Attributes:
-        surface: (..., N, 3) surface points.
+        surface: (..., N, 3) surface points (None when `point_sets(h, surface=False)`).
         keypoints: (..., M, 3) keypoints.
         palm: (..., 3) palm centre.
         spheres: (..., C, 3) centres of the surface-point clusters (`HandModel.sphere_radius`,
             `HandModel.sphere_members`), when asked for; else None.
         subspheres: (..., C2, 3) centres of their sub-clusters (`HandModel.subsphere_radius`),
             when asked for; else None.
+        link_rotations: (L, B, 3, 3) rotation of each surface link (`surface_links`
+            order) for the B = prod(...) flattened states, object frame; the surface
+            points of link l are `link_rotations[l] @ local + link_translations[l]`.
+        link_translations: (L, B, 3) their translations, metres.
     """
 
-    surface: torch.Tensor
+    surface: torch.Tensor | None
     keypoints: torch.Tensor
     palm: torch.Tensor
     spheres: torch.Tensor | None = None
     subspheres: torch.Tensor | None = None
+    link_rotations: torch.Tensor | None = None
+    link_translations: torch.Tensor | None = None
+
+
+@dataclass(frozen=True)
+class ClusterLayout:
+    """The surface points and their culling clusters in link coordinates, as CPU float64
+    arrays: what a compiled kernel needs to pose and cull the points itself
+    (`effgrasp.energy.kernels.posed_extremes`). Rows follow `HandModel`'s orders.
+
+    Attributes:
+        points: (N, 3) surface points in their link's frame; point_link (N,) the link
+            (index into `surface_links`) of each.
+        sphere_centres: (C, 3) link-frame centres of the clusters, sphere_link (C,),
+            sphere_radius (C,), sphere_children (C, S) their sub-spheres padded with C2.
+        sub_centres: (C2, 3), sub_link (C2,), sub_radius (C2,): the sub-spheres;
+            sub_members (C2, G2) their points padded with N, sub_offsets (C2, G2) each
+            member's distance to its sub-sphere's centre (0 in padding).
+    """
+
+    points: np.ndarray
+    point_link: np.ndarray
+    sphere_centres: np.ndarray
+    sphere_link: np.ndarray
+    sphere_radius: np.ndarray
+    sphere_children: np.ndarray
+    sub_centres: np.ndarray
+    sub_link: np.ndarray
+    sub_radius: np.ndarray
+    sub_members: np.ndarray
+    sub_offsets: np.ndarray
 
 
 class HandModel:
@@ -111,6 +146,7 @@ class HandModel:
         self._links = [name for name in description.link_meshes if name in self._frame_index]
         self._link_frames = torch.tensor([self._frame_index[n] for n in self._links], device=self.device)
         self._sample_surface(n_surface_points, seed)
+        self._cluster_layout: ClusterLayout | None = None
         self._build_spheres()
         self._build_keypoints()
         self.set_bounds(translation_bounds, joint_bounds)
@@ -485,7 +521,7 @@ class HandModel:
         kp = torch.einsum("mnij,mj->mni", r_w, self._kp_local) + t_w  # (M, N, 3)
         return kp.transpose(0, 1).reshape(*lead, self.n_keypoints, 3)
 
-    def point_sets(self, h: torch.Tensor, spheres: bool = False) -> "HandPoints":
+    def point_sets(self, h: torch.Tensor, spheres: bool = False, surface: bool = True) -> "HandPoints":
         """Surface points, keypoints and palm centre from one forward-kinematics pass.
 
         The energies need all three for every proposal of every guidance step; one FK
@@ -495,18 +531,22 @@ class HandModel:
             h: (..., D) states.
             spheres: also pose the centres of the culling spheres and sub-spheres
                 (`sphere_radius`, `subsphere_radius`).
+            surface: pose the N surface points. False: `surface` is None, for callers
+                that pose the points they need from the link poses themselves (the
+                compiled energy kernel: 1024 states x 2048 points are 25 MB to write
+                and read back).
 
         Returns:
             HandPoints with surface (..., N, 3) (see `surface_points` on its layout),
-            keypoints (..., M, 3), palm (..., 3) and, when asked, spheres (..., C, 3) and
-            subspheres (..., C2, 3).
+            keypoints (..., M, 3), palm (..., 3), the link poses and, when asked, spheres
+            (..., C, 3) and subspheres (..., C2, 3).
         """
         flat, lead = self._flat(h)
         rot, t, frames = self._frames(flat)
         frames_r = torch.einsum("nij,fnjk->fnik", rot, frames[..., :3, :3])
         frames_t = torch.einsum("nij,fnj->fni", rot, frames[..., :3, 3]) + t.unsqueeze(0)
         r_s, t_s = frames_r[self._link_frames], frames_t[self._link_frames]
-        surface = self._pose_link_points(r_s, t_s, self._surface_local_h)
+        points = self._pose_link_points(r_s, t_s, self._surface_local_h) if surface else None
         kp = torch.einsum("mnij,mj->mni", frames_r[self._kp_frames], self._kp_local) + frames_t[self._kp_frames]
         palm = torch.einsum("nij,j->ni", frames_r[self._palm_frame[0]], self._palm_local) + frames_t[self._palm_frame[0]]
         centres = sub = None
@@ -516,12 +556,40 @@ class HandModel:
             sub = self._pose_link_points(r_s, t_s, self._subsphere_local_h)
             sub = sub.reshape(*lead, sub.shape[-2], 3)
         return HandPoints(
-            surface=surface.reshape(*lead, self.n_surface_points, 3),
+            surface=points.reshape(*lead, self.n_surface_points, 3) if points is not None else None,
             keypoints=kp.transpose(0, 1).reshape(*lead, self.n_keypoints, 3),
             palm=palm.reshape(*lead, 3),
             spheres=centres,
             subspheres=sub,
+            link_rotations=r_s,
+            link_translations=t_s,
         )
+
+    def cluster_layout(self) -> ClusterLayout:
+        """The surface points and culling clusters in link coordinates (`ClusterLayout`),
+        built once per model (a few hundred rows; the model's geometry never changes)."""
+        if self._cluster_layout is None:
+            def cat(local: list[torch.Tensor]) -> tuple[np.ndarray, np.ndarray]:
+                rows = np.concatenate([p[:, :3].detach().double().cpu().numpy() for p in local])
+                links = np.concatenate([np.full(int(p.shape[0]), i, dtype=np.int64) for i, p in enumerate(local)])
+                return np.ascontiguousarray(rows), links
+
+            def arr(x: torch.Tensor, dtype) -> np.ndarray:
+                return np.ascontiguousarray(x.detach().cpu().numpy().astype(dtype))
+
+            points, point_link = cat(self._surface_local_h)
+            spheres, sphere_link = cat(self._sphere_local_h)
+            subs, sub_link = cat(self._subsphere_local_h)
+            self._cluster_layout = ClusterLayout(
+                points=points, point_link=point_link,
+                sphere_centres=spheres, sphere_link=sphere_link,
+                sphere_radius=arr(self.sphere_radius, np.float64),
+                sphere_children=arr(self.sphere_children, np.int64),
+                sub_centres=subs, sub_link=sub_link,
+                sub_radius=arr(self.subsphere_radius, np.float64),
+                sub_members=arr(self.subsphere_members, np.int64),
+                sub_offsets=arr(self.subsphere_member_offset, np.float64))
+        return self._cluster_layout
 
     def mesh(self, h: torch.Tensor) -> trimesh.Trimesh:
         """The posed visual mesh of one hand.

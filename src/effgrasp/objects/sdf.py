@@ -269,23 +269,41 @@ class SDFGrid:
         """A Lipschitz constant of the field :meth:`__call__` answers, everywhere in space.
 
         Inside a cell the trilinear interpolant's partial derivative along axis ``a`` is a
-        weighted mean of the node differences along ``a`` divided by the spacing, so it
-        is at most ``L_a = max |v[i+1] - v[i]| / h_a`` (1 for exact distances, a hair
-        more after float32 rounding), and ``|grad| <= sqrt(L_x^2 + L_y^2 + L_z^2)``.
-        Outside the box the gradient of ``|p - c| + grid(c)`` is a unit vector on the
-        clamped axes plus the grid's partials on the free ones (at most two), so
-        ``|grad|^2 <= 1 + sum L_a^2 - min L_a^2``. The field is continuous and piecewise
-        smooth, so the larger of the two bounds holds between any two points: sqrt(3)
-        for an exact grid. Culling in `effgrasp.energy` relies on it
-        (``sdf(p) >= sdf(c) - lipschitz * |p - c|``).
+        bilinear interpolation of the cell's four node differences along ``a`` divided by
+        the spacing, so it is at most that cell's ``L_a = max |v[i+1] - v[i]| / h_a`` over
+        those four edges, and ``|grad| <= sqrt(L_x^2 + L_y^2 + L_z^2)`` in the cell.
+        Outside the box the gradient of ``|p - c| + grid(c)`` (c = the box point nearest
+        to p, in a cell on the box's boundary) is a unit vector on the clamped axes plus
+        the grid's partials on the free ones, so ``|grad|^2 <= 1 + sum of L_a^2`` over
+        the axes along the face, for the cells on each face. The field is continuous and
+        piecewise smooth, so the largest of these bounds over all cells holds between any
+        two points. For exact distances each L_a <= 1 (sqrt(3) overall), and a cell's
+        gradient has unit length where the distance is smooth: 1.3-1.6 on the shipped
+        shapes, and every cull in `effgrasp.energy` relies on it
+        (``sdf(p) >= sdf(c) - lipschitz * |p - c|``) and culls more the smaller it is.
         """
         if self._lipschitz is None:
             v = self.values.double()
             h = self.spacing  # along x, y, z = dims 2, 1, 0 of values
-            la = [float((v.diff(dim=dim).abs().max() / h[axis]).item()) if v.shape[dim] > 1 else 0.0
-                  for axis, dim in ((0, 2), (1, 1), (2, 0))]
-            sq = [x * x for x in la]
-            self._lipschitz = float(np.sqrt(max(sum(sq), 1.0 + sum(sq) - min(sq))))
+            if min(v.shape) < 2:  # a flat grid: the per-axis maxima (no cells)
+                la = [float((v.diff(dim=dim).abs().max() / h[axis]).item()) if v.shape[dim] > 1 else 0.0
+                      for axis, dim in ((0, 2), (1, 1), (2, 0))]
+                sq = [x * x for x in la]
+                self._lipschitz = float(np.sqrt(max(sum(sq), 1.0 + sum(sq) - min(sq))))
+                return self._lipschitz
+            # Per cell (nz-1, ny-1, nx-1) and axis: the largest |difference| / h over the
+            # cell's four edges along that axis, squared.
+            sq = []
+            for axis, dim in ((0, 2), (1, 1), (2, 0)):
+                d = (v.diff(dim=dim).abs() / h[axis]).unsqueeze(0).unsqueeze(0)
+                window = [2, 2, 2]
+                window[dim] = 1
+                sq.append(torch.nn.functional.max_pool3d(d, window, stride=1)[0, 0] ** 2)
+            sx, sy, sz = sq
+            inside = float((sx + sy + sz).max())
+            faces = [(sy + sz)[:, :, [0, -1]], (sx + sz)[:, [0, -1], :], (sx + sy)[[0, -1]]]
+            outside = 1.0 + max(float(f.max()) for f in faces)
+            self._lipschitz = float(np.sqrt(max(inside, outside)))
         return self._lipschitz
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:

@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from . import kdtree
 
-__all__ = ["nearest_points", "sample_surface"]
+__all__ = ["cloud_tree", "nearest_points", "sample_surface"]
 
 
 def sample_surface(mesh: trimesh.Trimesh, n_points: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -47,7 +47,7 @@ def sample_surface(mesh: trimesh.Trimesh, n_points: int, seed: int = 0) -> tuple
 _TREES: dict[tuple, tuple[torch.Tensor, object]] = {}
 
 
-def _tree(points: torch.Tensor):
+def cloud_tree(points: torch.Tensor):
     """The k-d tree of a cloud (compiled `kdtree.KDTree` where numba runs, else SciPy's),
     kept for the guidance's many calls on one object's cloud (building it costs ~1-10 ms,
     a tenth of an energy call). Keyed on the tensor's storage, version counter (bumped by
@@ -97,7 +97,7 @@ def nearest_points(
         if flat.shape[0] == 0:
             index = torch.zeros(0, dtype=torch.long, device=flat.device)
         elif method == "kdtree":
-            tree, asked = _tree(points), flat.detach().double().cpu().numpy()
+            tree, asked = cloud_tree(points), flat.detach().double().cpu().numpy()
             if isinstance(tree, kdtree.KDTree):
                 found = kdtree.query(tree, asked, threads=torch.get_num_threads())
             else:
