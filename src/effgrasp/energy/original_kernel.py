@@ -17,20 +17,27 @@ points that cannot change either term:
   - a lower bound on the cloud distance of every point of V: d_min - h;
   - the cloud points that can be nearest to some point of V: |x - c| <= d_min + 2 h
     (triangle inequality) and V not wholly on s's side of the bisector of x and s
-    (a linear test over the cell's box). The near field keeps this list when it has
-    at most `MAX_CANDIDATES` points (~5-9 on average), the far one at most
-    `FAR_CANDIDATES`: a point in such a cell scans only its list;
-  - whether every such candidate has V on the outer side of its tangent plane
-    (min over V of (p - x) . n_x >= 0): then DGA's penetration is 0 in V.
+    (a linear test over the cell's box). The lists drop, with the same test, every
+    point that the cloud point nearest to one of V's eight corners rules out (the
+    nearest point of any point is never ruled out by any other cloud point): 6.8
+    points on average near the mug instead of 10.6. The near field keeps a list of
+    at most `MAX_CANDIDATES` points, the far one of at most `FAR_CANDIDATES`: a point
+    in such a cell scans only its list;
+  - whether every candidate of the first two tests has V on the outer side of its
+    tangent plane (min over V of (p - x) . n_x >= 0): then DGA's penetration is 0 in V.
 
   A point in a cell whose bound is >= the SPF threshold counts in no SPF, and one in a
-  sign-safe cell has no ERF: a point in a cell that is both is not searched at all.
-  The far field keeps lists of up to `FAR_CANDIDATES` points too. Points outside both
-  fields, or in a cell without a list, are searched in the tree.
+  sign-safe cell has no ERF: a point in a cell that is both is not searched at all
+  (one read of `CloudIndex.skips`). Points outside both fields, or in a cell without a
+  list, are searched in the tree.
+
+Without autograd (`original_terms`) the kernel poses each hand's surface points itself
+from the link poses, as `kernels.posed_extremes` does; `nearest_or_skip` (for callers
+that differentiate) reads posed points.
 
 Every bound is exact (no tolerance): the terms equal the search over every point to
 float64 rounding; only a tie between two equally near cloud points can pick the other.
-Building the index costs ~0.8 s per cloud on 2 cores (then cached, like the tree), so
+Building the index costs ~1 s per cloud on 2 cores (then cached, like the tree), so
 `PhysicsEnergy` takes it once a cloud has been searched enough to repay that
 (`index_when_worth_it`).
 """
@@ -50,7 +57,7 @@ __all__ = ["BUILD_AFTER_QUERIES", "CellField", "CloudIndex", "cloud_index", "ind
 
 #: a cloud gets its index once this many hand points have been searched against it (in
 #: the plain compiled tree until then): about the index's build time in tree searches on
-#: 2 cores (0.8 s at ~0.2 us each), so a cloud that is searched little never pays more
+#: 2 cores (~1 s at ~0.2 us each), so a cloud that is searched little never pays more
 #: than twice what the better choice made in advance would have cost.
 BUILD_AFTER_QUERIES = 1 << 22
 #: cell fields: cells per axis, and padding around the cloud's box, metres. The near
@@ -106,36 +113,51 @@ class CloudIndex:
     near: CellField
     far: CellField
 
+    def skips(self, threshold: float, erf: bool, spf: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(C, C, C) bool per field (near, far): the cell's points change neither term
+        computed (their bound is >= `threshold` when the SPF is, and the cell is
+        sign-safe when the ERF is), so the kernels skip them on one read. Kept per
+        setting (a few hundred kB)."""
+        cache = vars(self).setdefault("_skips", {})
+        key = (float(threshold), bool(erf), bool(spf))
+        if key not in cache:
+            cache[key] = tuple(np.ascontiguousarray((f.bound >= threshold if spf else np.ones(f.bound.shape, bool))
+                                                    & (f.sign_safe if erf else True)) for f in (self.near, self.far))
+        return cache[key]
+
 
 if kernels.available():
 
     @numba.njit(cache=True, inline="always")
     def _cell(qx, qy, qz, lo, size, cells):
         """Flat index of the cell holding the point, or -1 outside the field."""
-        ix = int(np.floor((qx - lo[0]) / size[0]))
-        iy = int(np.floor((qy - lo[1]) / size[1]))
-        iz = int(np.floor((qz - lo[2]) / size[2]))
-        if 0 <= ix < cells and 0 <= iy < cells and 0 <= iz < cells:
-            return (ix * cells + iy) * cells + iz
-        return -1
+        fx = (qx - lo[0]) / size[0]
+        if not 0.0 <= fx < cells:  # each axis tested as it comes: most far points fail the first
+            return -1
+        fy = (qy - lo[1]) / size[1]
+        if not 0.0 <= fy < cells:
+            return -1
+        fz = (qz - lo[2]) / size[2]
+        if not 0.0 <= fz < cells:
+            return -1
+        return (int(fx) * cells + int(fy)) * cells + int(fz)
 
     @numba.njit(cache=True, inline="always")
     def _search(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d,
-                near_lo, near_size, near_cells, near_bound, near_safe, near_offsets, near_candidates,
-                far_lo, far_size, far_cells, far_bound, far_safe, far_offsets, far_candidates,
-                threshold, want_erf, want_spf):
+                near_lo, near_size, near_cells, near_skip, near_offsets, near_candidates,
+                far_lo, far_size, far_cells, far_skip, far_offsets, far_candidates):
         """Nearest cloud point (leaf order) of q and its squared distance, or (-1, inf)
         where q's cell shows it changes neither term (bounds and lists: flat fields)."""
         first, last, listed = 0, 0, near_candidates  # the cell's candidate list, if it has one
         c = _cell(qx, qy, qz, near_lo, near_size, near_cells)
         if c >= 0:
-            if (not want_spf or near_bound[c] >= threshold) and (not want_erf or near_safe[c]):
+            if near_skip[c]:
                 return -1, np.inf
             first, last, listed = near_offsets[c], near_offsets[c + 1], near_candidates
         else:
             c = _cell(qx, qy, qz, far_lo, far_size, far_cells)
             if c >= 0:
-                if (not want_spf or far_bound[c] >= threshold) and (not want_erf or far_safe[c]):
+                if far_skip[c]:
                     return -1, np.inf
                 first, last, listed = far_offsets[c], far_offsets[c + 1], far_candidates
         if last > first:  # every point that can be nearest is in the cell's list
@@ -151,14 +173,14 @@ if kernels.available():
 
     @numba.njit(parallel=True, cache=True)
     def _terms(points, pts, nrm, lo, hi, left, right, start, end,
-               near_lo, near_size, near_bound, near_safe, near_offsets, near_candidates,
-               far_lo, far_size, far_bound, far_safe, far_offsets, far_candidates,
+               near_lo, near_size, near_skip, near_offsets, near_candidates,
+               far_lo, far_size, far_skip, far_offsets, far_candidates,
                threshold, want_erf, want_spf, want_index):  # pragma: no cover - compiled
         # points: (N, B, 3) point-major, as HandModel poses them; blocks of grasps keep the
         # reads in memory order while each grasp walks its points in order (warm start).
         n, b = points.shape[0], points.shape[1]
-        near_cells, far_cells = near_bound.shape[0], far_bound.shape[0]
-        nb, ns, fb, fs = near_bound.ravel(), near_safe.ravel(), far_bound.ravel(), far_safe.ravel()
+        near_cells, far_cells = near_skip.shape[0], far_skip.shape[0]
+        ns, fs = near_skip.ravel(), far_skip.ravel()
         erf = np.zeros(b, dtype=np.float64)
         total = np.zeros(b, dtype=np.float64)
         count = np.zeros(b, dtype=np.float64)
@@ -173,9 +195,8 @@ if kernels.available():
                 for g in range(g0, g1):
                     qx, qy, qz = float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2])
                     at, d2 = _search(qx, qy, qz, guess[g - g0], pts, lo, hi, left, right, start, end, stack, stack_d,
-                                     near_lo, near_size, near_cells, nb, ns, near_offsets, near_candidates,
-                                     far_lo, far_size, far_cells, fb, fs, far_offsets, far_candidates,
-                                     threshold, want_erf, want_spf)
+                                     near_lo, near_size, near_cells, ns, near_offsets, near_candidates,
+                                     far_lo, far_size, far_cells, fs, far_offsets, far_candidates)
                     if at < 0:
                         continue
                     guess[g - g0] = at
@@ -195,15 +216,15 @@ if kernels.available():
 
     @numba.njit(parallel=True, cache=True)
     def _posed_terms(pose, local, link_start, pts, nrm, lo, hi, left, right, start, end,
-                     near_lo, near_size, near_bound, near_safe, near_offsets, near_candidates,
-                     far_lo, far_size, far_bound, far_safe, far_offsets, far_candidates,
+                     near_lo, near_size, near_skip, near_offsets, near_candidates,
+                     far_lo, far_size, far_skip, far_offsets, far_candidates,
                      threshold, want_erf, want_spf):  # pragma: no cover - compiled
         # `_terms` with each grasp's points posed here from its link poses (B, L, 12) and
         # the link-frame points (N, 3) (link l's rows link_start[l]:link_start[l + 1]),
         # grasp by grasp: no posed-point buffer to write and read back.
         b, n_links = pose.shape[0], pose.shape[1]
-        near_cells, far_cells = near_bound.shape[0], far_bound.shape[0]
-        nb, ns, fb, fs = near_bound.ravel(), near_safe.ravel(), far_bound.ravel(), far_safe.ravel()
+        near_cells, far_cells = near_skip.shape[0], far_skip.shape[0]
+        ns, fs = near_skip.ravel(), far_skip.ravel()
         erf = np.zeros(b, dtype=np.float64)
         total = np.zeros(b, dtype=np.float64)
         count = np.zeros(b, dtype=np.float64)
@@ -215,9 +236,8 @@ if kernels.available():
                 for j in range(link_start[link], link_start[link + 1]):
                     qx, qy, qz = kernels._pose(pose, g, link, local[j, 0], local[j, 1], local[j, 2])
                     at, d2 = _search(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d,
-                                     near_lo, near_size, near_cells, nb, ns, near_offsets, near_candidates,
-                                     far_lo, far_size, far_cells, fb, fs, far_offsets, far_candidates,
-                                     threshold, want_erf, want_spf)
+                                     near_lo, near_size, near_cells, ns, near_offsets, near_candidates,
+                                     far_lo, far_size, far_cells, fs, far_offsets, far_candidates)
                     if at < 0:
                         continue
                     guess = at
@@ -249,7 +269,7 @@ if kernels.available():
         return near & (lowest <= 0.5 * (s2 - SQ[i]) + 1e-12)
 
     @numba.njit(parallel=True, cache=True)
-    def _field(X, Y, Z, NX, NY, NZ, SQ, ids, lo, size, cells, nearest, nearest_at, cap):  # pragma: no cover
+    def _field(X, Y, Z, NX, NY, NZ, SQ, ids, lo, size, cells, nearest, nearest_at, corner_at, cap):  # pragma: no cover
         # X..SQ: the cloud as columns sorted by x (SQ = |x|^2), ids: each one's leaf-order
         # index; nearest, nearest_at: (C^3,) distance from each cell centre to the cloud
         # and the sorted position of the point there (flat x-major order). Returns per
@@ -287,8 +307,8 @@ if kernels.available():
                 bad += may & behind
             safe[c] = dmin - h > 0.0 and bad == 0  # a cell touching the cloud is never safe
             found[c] = count
-            if cap > 0 and count <= cap:
-                m = 0
+            if cap > 0 and count <= 4 * cap:  # the corner sites below may bring the list under cap
+                m, over = 0, False
                 # few candidates: only the x-range within reach is read (widened by a
                 # rounding margin, and the count taken from what was written, so that a
                 # list never holds an unwritten slot)
@@ -296,10 +316,24 @@ if kernels.available():
                 first = np.searchsorted(X, cx - reach - slack)
                 last = np.searchsorted(X, cx + reach + slack, side="right")
                 for i in range(first, last):
-                    if m < cap and _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, reach2, sx, sy, sz, s2, e0, e1, e2):
-                        listed[c, m] = ids[i]
-                        m += 1
-                found[c] = m
+                    if _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, reach2, sx, sy, sz, s2, e0, e1, e2):
+                        # The cloud points nearest to the cell's eight corners are sites too:
+                        # a point is dropped when the whole cell is nearer to one of them.
+                        keep = True
+                        for corner in range(8):
+                            q = corner_at[((ix + (corner >> 2)) * (cells + 1) + iy + ((corner >> 1) & 1)) * (cells + 1)
+                                          + iz + (corner & 1)]
+                            if not _may_be_nearest(i, X, Y, Z, SQ, cx, cy, cz, np.inf, X[q], Y[q], Z[q], SQ[q],
+                                                   e0, e1, e2):
+                                keep = False
+                                break
+                        if keep:
+                            if m == cap:
+                                over = True
+                                break
+                            listed[c, m] = ids[i]
+                            m += 1
+                found[c] = cap + 1 if over else m
         return bound, safe, found, listed
 
 
@@ -313,11 +347,15 @@ def _cell_field(points: np.ndarray, normals: np.ndarray, padding: float, cells: 
     centres = np.stack(np.meshgrid(*axis, indexing="ij"), axis=-1).reshape(-1, 3)
     by_x = np.argsort(points[:, 0], kind="stable")
     sorted_points, sorted_normals = points[by_x], normals[by_x]
-    nearest, at = cKDTree(sorted_points).query(centres, k=1, workers=-1)
+    search = cKDTree(sorted_points)
+    nearest, at = search.query(centres, k=1, workers=-1)
+    edges = [lo[a] + np.arange(cells + 1) * size[a] for a in range(3)]
+    _, corner_at = search.query(np.stack(np.meshgrid(*edges, indexing="ij"), axis=-1).reshape(-1, 3), k=1, workers=-1)
     columns = [np.ascontiguousarray(a) for a in (*sorted_points.T, *sorted_normals.T)]
     bound, safe, found, listed = _field(*columns, np.einsum("ij,ij->i", sorted_points, sorted_points),
                                         by_x.astype(np.int64), lo, size, cells, np.ascontiguousarray(nearest),
-                                        np.ascontiguousarray(at, dtype=np.int64), cap)
+                                        np.ascontiguousarray(at, dtype=np.int64),
+                                        np.ascontiguousarray(corner_at, dtype=np.int64), cap)
     counts = np.where(found <= cap, found, 0) if cap > 0 else np.zeros_like(found)
     offsets = np.zeros(found.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
@@ -348,7 +386,7 @@ def index_when_worth_it(points: torch.Tensor, normals: torch.Tensor, n_queries: 
     point in the plain tree).
 
     Counts the hand points searched against each cloud; at `BUILD_AFTER_QUERIES` the
-    index is built (~0.8 s), and every later call takes it.
+    index is built (~1 s), and every later call takes it.
 
     Args:
         points: (P, 3) object cloud; normals: (P, 3) its outward unit normals.
@@ -396,10 +434,10 @@ def _run(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool, 
     kdtree.set_threads(torch.get_num_threads())
     array = flat.transpose(0, 1).numpy()  # (N, B, 3): the posed points' own layout
     t, near, far = index.tree, index.near, index.far
+    near_skip, far_skip = index.skips(float(threshold), erf, spf)
     return lead, _terms(array, t.points, index.normals, t.node_lo, t.node_hi, t.left, t.right, t.start, t.end,
-                        near.lo, near.size, near.bound, near.sign_safe, near.offsets, near.candidates,
-                        far.lo, far.size, far.bound, far.sign_safe, far.offsets, far.candidates, float(threshold), erf,
-                        spf, want_index)
+                        near.lo, near.size, near_skip, near.offsets, near.candidates,
+                        far.lo, far.size, far_skip, far.offsets, far.candidates, float(threshold), erf, spf, want_index)
 
 
 def original_terms(layout, rotations: torch.Tensor, translations: torch.Tensor, index: CloudIndex,
@@ -425,10 +463,11 @@ def original_terms(layout, rotations: torch.Tensor, translations: torch.Tensor, 
     link_start = np.zeros(int(rotations.shape[0]) + 1, dtype=np.int64)
     np.cumsum(np.bincount(layout.point_link, minlength=int(rotations.shape[0])), out=link_start[1:])
     t, near, far = index.tree, index.near, index.far
+    near_skip, far_skip = index.skips(float(threshold), erf, spf)
     e, total, count = _posed_terms(pose, layout.points, link_start, t.points, index.normals, t.node_lo, t.node_hi,
-                                   t.left, t.right, t.start, t.end, near.lo, near.size, near.bound, near.sign_safe,
-                                   near.offsets, near.candidates, far.lo, far.size, far.bound, far.sign_safe,
-                                   far.offsets, far.candidates, float(threshold), erf, spf)
+                                   t.left, t.right, t.start, t.end, near.lo, near.size, near_skip, near.offsets,
+                                   near.candidates, far.lo, far.size, far_skip, far.offsets, far.candidates,
+                                   float(threshold), erf, spf)
     as_out = lambda a: torch.from_numpy(a).to(rotations.dtype)  # noqa: E731
     return as_out(e), as_out(total / (count + 1e-5))
 
