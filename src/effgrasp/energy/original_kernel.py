@@ -68,6 +68,9 @@ BUILD_AFTER_QUERIES = 1 << 22
 NEAR_CELLS, NEAR_PADDING = 48, 0.05
 FAR_CELLS, FAR_PADDING = 32, 0.25
 MAX_CANDIDATES = 48
+#: most cells (per axis) beyond its centre's cell that a hand sub-sphere may reach and
+#: still be skipped whole (`CloudIndex.ball_skips`; the ShadowHand's reach 1-4 near cells).
+BALL_REACH = 4
 FAR_CANDIDATES = 64
 
 numba = kernels.numba
@@ -112,6 +115,22 @@ class CloudIndex:
     normals: np.ndarray
     near: CellField
     far: CellField
+
+    def ball_skips(self, threshold: float, erf: bool, spf: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(BALL_REACH + 1, C^3) bool per field (near, far): row k says that every cell
+        within k cells (along each axis) of this one allows a skip (`skips`), so that a
+        ball reaching at most k cells beyond its centre's cell changes neither term.
+        Kept per setting."""
+        from scipy.ndimage import minimum_filter
+
+        cache = vars(self).setdefault("_ball_skips", {})
+        key = (float(threshold), bool(erf), bool(spf))
+        if key not in cache:
+            # Cells beyond the field count as not skippable: a ball leaving it is searched.
+            cache[key] = tuple(np.ascontiguousarray(np.stack([
+                minimum_filter(skip, size=2 * k + 1, mode="constant", cval=False).ravel()
+                for k in range(BALL_REACH + 1)])) for skip in self.skips(threshold, erf, spf))
+        return cache[key]
 
     def skips(self, threshold: float, erf: bool, spf: bool) -> tuple[np.ndarray, np.ndarray]:
         """(C, C, C) bool per field (near, far): the cell's points change neither term
@@ -215,14 +234,17 @@ if kernels.available():
         return erf, total, count, index
 
     @numba.njit(parallel=True, cache=True)
-    def _posed_terms(pose, local, link_start, pts, nrm, lo, hi, left, right, start, end,
-                     near_lo, near_size, near_skip, near_offsets, near_candidates,
+    def _posed_terms(pose, local, sub_c, sub_l, sub_m, near_k, far_k, near_ball, far_ball, pts, nrm, lo, hi, left,
+                     right, start, end, near_lo, near_size, near_skip, near_offsets, near_candidates,
                      far_lo, far_size, far_skip, far_offsets, far_candidates,
                      threshold, want_erf, want_spf):  # pragma: no cover - compiled
         # `_terms` with each grasp's points posed here from its link poses (B, L, 12) and
-        # the link-frame points (N, 3) (link l's rows link_start[l]:link_start[l + 1]),
-        # grasp by grasp: no posed-point buffer to write and read back.
-        b, n_links = pose.shape[0], pose.shape[1]
+        # the link-frame points (N, 3), grasp by grasp (no posed-point buffer to write and
+        # read back), sub-sphere by sub-sphere (`ClusterLayout`): a sub-sphere whose ball
+        # reaches near_k[t] (far_k[t]) cells beyond its centre's cell, -1 for too far, is
+        # skipped whole where near_ball[k] (far_ball[k]) says that every cell that near
+        # allows a skip (`CloudIndex.ball_skips`).
+        b, n_sub, n = pose.shape[0], sub_c.shape[0], local.shape[0]
         near_cells, far_cells = near_skip.shape[0], far_skip.shape[0]
         ns, fs = near_skip.ravel(), far_skip.ravel()
         erf = np.zeros(b, dtype=np.float64)
@@ -232,8 +254,21 @@ if kernels.available():
             stack = np.empty(128, dtype=np.int64)
             stack_d = np.empty(128, dtype=np.float64)
             guess, e, tot, cnt = 0, 0.0, 0.0, 0.0
-            for link in range(n_links):
-                for j in range(link_start[link], link_start[link + 1]):
+            for t in range(n_sub):
+                link = sub_l[t]
+                cx, cy, cz = kernels._pose(pose, g, link, sub_c[t, 0], sub_c[t, 1], sub_c[t, 2])
+                c = _cell(cx, cy, cz, near_lo, near_size, near_cells)
+                if c >= 0:
+                    if near_k[t] >= 0 and near_ball[near_k[t], c]:
+                        continue
+                else:
+                    c = _cell(cx, cy, cz, far_lo, far_size, far_cells)
+                    if c >= 0 and far_k[t] >= 0 and far_ball[far_k[t], c]:
+                        continue
+                for m in range(sub_m.shape[1]):
+                    j = sub_m[t, m]
+                    if j >= n:
+                        break
                     qx, qy, qz = kernels._pose(pose, g, link, local[j, 0], local[j, 1], local[j, 2])
                     at, d2 = _search(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d,
                                      near_lo, near_size, near_cells, ns, near_offsets, near_candidates,
@@ -460,12 +495,17 @@ def original_terms(layout, rotations: torch.Tensor, translations: torch.Tensor, 
     """
     kdtree.set_threads(torch.get_num_threads())
     pose = kernels.link_pose_array(rotations, translations)
-    link_start = np.zeros(int(rotations.shape[0]) + 1, dtype=np.int64)
-    np.cumsum(np.bincount(layout.point_link, minlength=int(rotations.shape[0])), out=link_start[1:])
     t, near, far = index.tree, index.near, index.far
     near_skip, far_skip = index.skips(float(threshold), erf, spf)
-    e, total, count = _posed_terms(pose, layout.points, link_start, t.points, index.normals, t.node_lo, t.node_hi,
-                                   t.left, t.right, t.start, t.end, near.lo, near.size, near_skip, near.offsets,
+    near_ball, far_ball = index.ball_skips(float(threshold), erf, spf)
+
+    def reach(field: CellField) -> np.ndarray:  # cells beyond its centre's that each sub-sphere reaches
+        k = np.ceil(layout.sub_radius / field.size.min()).astype(np.int64)
+        return np.where(k <= BALL_REACH, k, -1)
+
+    e, total, count = _posed_terms(pose, layout.points, layout.sub_centres, layout.sub_link, layout.sub_members,
+                                   reach(near), reach(far), near_ball, far_ball, t.points, index.normals, t.node_lo,
+                                   t.node_hi, t.left, t.right, t.start, t.end, near.lo, near.size, near_skip, near.offsets,
                                    near.candidates, far.lo, far.size, far_skip, far.offsets, far.candidates,
                                    float(threshold), erf, spf)
     as_out = lambda a: torch.from_numpy(a).to(rotations.dtype)  # noqa: E731
