@@ -249,3 +249,39 @@ def test_compiled_kdtree_finds_the_exact_nearest_point() -> None:
         np.testing.assert_allclose(brute[np.arange(len(queries)), found], brute.min(axis=1), rtol=0, atol=1e-15)
     with pytest.raises(ValueError, match="shape"):
         kdtree.build(np.zeros((0, 3)))
+
+
+def test_bucket_search_is_exact_whenever_it_says_so() -> None:
+    """`kdtree.nearest_in_buckets` (the SPF's Top-K search near the surface): where it
+    reports an exact answer it must be the brute-force nearest distance, it must report
+    one for most queries on a surface, and none outside the grid."""
+    import numba
+    import numpy as np
+
+    from effgrasp.objects import kdtree
+    from effgrasp.objects.shapes import make_object
+
+    if not kdtree.available():
+        pytest.skip("numba is a dependency; without it SciPy's tree serves")
+
+    @numba.njit
+    def search(queries, lo, size, dims, start, pts):
+        out = np.empty(len(queries))
+        exact = np.zeros(len(queries), dtype=np.bool_)
+        for q in range(len(queries)):
+            out[q], exact[q] = kdtree.nearest_in_buckets(queries[q, 0], queries[q, 1], queries[q, 2], lo, size,
+                                                         dims, start, pts)
+        return out, exact
+
+    rng = np.random.default_rng(1)
+    cloud = make_object("mug", seed=0).points.double().numpy()
+    b = kdtree.build(cloud).buckets
+    near = cloud[rng.integers(0, len(cloud), 2000)] + rng.normal(size=(2000, 3)) * 0.0005  # as the Top-K lie
+    queries = np.concatenate([near, rng.normal(size=(500, 3)) * 0.1])
+    d2, exact = search(queries, b.lo, b.size, b.dims, b.start, b.points)
+    brute = (np.linalg.norm(queries[:, None] - cloud[None], axis=-1) ** 2).min(axis=1)
+    np.testing.assert_allclose(d2[exact], brute[exact], rtol=0, atol=1e-15)
+    assert (d2 >= brute - 1e-15).all()  # never nearer than the truth
+    assert exact[:2000].mean() > 0.9
+    outside = ((queries < b.lo) | (queries >= b.lo + b.size * b.dims)).any(axis=1)
+    assert outside.any() and not exact[outside].any()

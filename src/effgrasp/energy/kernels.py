@@ -123,7 +123,8 @@ if _NUMBA:
     @numba.njit(parallel=True, cache=True)
     def _posed(pose, points, sph_c, sph_l, sph_r, children, sub_c, sub_l, sub_r, sub_m, sub_o,
                values, lower, upper, scale, lip, err, slack, k, want_top, want_depth,
-               cloud, node_lo, node_hi, left, right, start, end, want_near):  # pragma: no cover - compiled
+               cloud, node_lo, node_hi, left, right, start, end, b_lo, b_size, b_dims, b_start, b_pts,
+               want_near):  # pragma: no cover - compiled
         # One grasp per iteration, its points posed from the link poses as they are needed
         # (the link-frame tables are a few tens of kB and stay in cache). The culling is
         # cull.culled_surface_sdf's, in one pass per grasp: a ball of widening w around a
@@ -224,8 +225,13 @@ if _NUMBA:
                 stack_d = np.empty(128, dtype=np.float64)
                 guess, total = 0, 0.0
                 for u in range(k):
-                    guess, d2 = kdtree.nearest_one(top_pt[g, u, 0], top_pt[g, u, 1], top_pt[g, u, 2], guess, cloud,
-                                                   node_lo, node_hi, left, right, start, end, stack, stack_d)
+                    qx, qy, qz = top_pt[g, u, 0], top_pt[g, u, 1], top_pt[g, u, 2]
+                    exact = False
+                    if top_val[g, u] < b_size:  # near the surface: the cloud's cubes around it first
+                        d2, exact = kdtree.nearest_in_buckets(qx, qy, qz, b_lo, b_size, b_dims, b_start, b_pts)
+                    if not exact:
+                        guess, d2 = kdtree.nearest_one(qx, qy, qz, guess, cloud, node_lo, node_hi, left, right,
+                                                       start, end, stack, stack_d)
                     total += np.sqrt(d2)
                 near[g] = total / k
         return depth, top_val, top_idx, top_pt, read, near
@@ -312,7 +318,9 @@ def warm_up() -> None:
 
 
 def _cloud_arrays(tree) -> tuple:
-    return tree.points, tree.node_lo, tree.node_hi, tree.left, tree.right, tree.start, tree.end
+    b = tree.buckets
+    return (tree.points, tree.node_lo, tree.node_hi, tree.left, tree.right, tree.start, tree.end,
+            b.lo, float(b.size), b.dims, b.start, b.points)
 
 
 def warm_up_in_background() -> threading.Thread:

@@ -84,10 +84,11 @@ class CellField:
         lo: (3,) lower corner, m; size: (3,) cell size, m.
         bound: (C, C, C) lower bound of the cloud distance of every point in the cell, m.
         sign_safe: (C, C, C) bool: DGA's penetration is 0 for every point in the cell.
-        offsets: (C^3 + 1,) int64 start of each cell's candidate list in `candidates`;
+        offsets: (C^3 + 1,) int32 start of each cell's candidate list in `candidates`;
             an empty list means "search the tree".
-        candidates: (L,) int64 leaf-order cloud points that can be nearest to a point of
-            the cell (every one of them: the list is exact).
+        candidates: (L,) leaf-order cloud points (uint16 for clouds of up to 65,535
+            points, else int32) that can be nearest to a point of the cell (every one of
+            them: the list is exact).
     """
 
     lo: np.ndarray
@@ -396,7 +397,11 @@ def _cell_field(points: np.ndarray, normals: np.ndarray, padding: float, cells: 
     np.cumsum(counts, out=offsets[1:])
     candidates = listed[np.arange(max(cap, 1))[None, :] < counts[:, None]] if cap > 0 else np.zeros(0, np.int64)
     shape = (cells, cells, cells)
-    return CellField(lo, size, bound.reshape(shape), safe.reshape(shape), offsets, np.ascontiguousarray(candidates, dtype=np.int32))
+    # Compact (uint16 points where the cloud allows, int32 offsets): the near field's lists
+    # are read once per hand point near the object, and at 2.5 MB they missed the L2 cache.
+    index_type = np.uint16 if len(points) <= np.iinfo(np.uint16).max else np.int32
+    return CellField(lo, size, bound.reshape(shape), safe.reshape(shape), offsets.astype(np.int32),
+                     np.ascontiguousarray(candidates, dtype=index_type))
 
 
 def _build(points: np.ndarray, normals: np.ndarray) -> CloudIndex:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["KDTree", "available", "build", "query", "set_threads"]
+__all__ = ["Buckets", "KDTree", "available", "build", "query", "set_threads"]
 
 try:  # numba compiles on first use (cached on disk afterwards)
     import numba
@@ -56,6 +56,8 @@ class KDTree:
         node_lo, node_hi: (M, 3) tight box of each node.
         left, right: (M,) child nodes (-1 at a leaf).
         start, end: (M,) a leaf's range in `points`.
+        buckets: the same points binned in a uniform grid (`Buckets`), for queries near
+            the cloud (`nearest_in_buckets`).
     """
 
     points: np.ndarray
@@ -66,6 +68,51 @@ class KDTree:
     right: np.ndarray
     start: np.ndarray
     end: np.ndarray
+    buckets: "Buckets"
+
+
+@dataclass(frozen=True)
+class Buckets:
+    """A cloud's points binned in cubes of side `size` over its box, for exact queries
+    near the cloud: the 27 cubes around a query hold every point within `size` of it.
+
+    Attributes:
+        lo: (3,) the grid's lowest corner, m; size: the cubes' side, m (twice the
+            cloud's median spacing); dims: (3,) int64 cubes per axis (x, y, z).
+        start: (prod(dims) + 1,) int64 each cube's first point in `points` (x-major).
+        points: (P, 3) the cloud's points, cube by cube.
+    """
+
+    lo: np.ndarray
+    size: float
+    dims: np.ndarray
+    start: np.ndarray
+    points: np.ndarray
+
+
+def _buckets(points: np.ndarray) -> Buckets:
+    """Bin a (P, 3) cloud; the cube side is twice the median nearest-neighbour spacing of
+    up to 256 of its points (so a query on the surface usually finds its nearest point
+    within one cube)."""
+    pick = points[np.linspace(0, len(points) - 1, min(256, len(points))).astype(np.int64)]
+    if len(points) > 1:
+        d2 = ((pick[:, None, :] - points[None, :, :]) ** 2).sum(-1)
+        d2[d2 == 0.0] = np.inf  # the point itself (and exact duplicates)
+        spacing = float(np.median(np.sqrt(d2.min(axis=1))))
+    else:
+        spacing = 0.0
+    extent = float((points.max(axis=0) - points.min(axis=0)).max())
+    if not np.isfinite(spacing) or spacing <= 0.0:
+        spacing = max(extent, 1e-3)
+    size = max(2.0 * spacing, extent / 256.0, 1e-6)  # at most 256 cubes per axis
+    lo = points.min(axis=0)
+    dims = np.maximum(np.floor((points.max(axis=0) - lo) / size).astype(np.int64) + 1, 1)
+    cell = np.minimum(np.floor((points - lo) / size).astype(np.int64), dims - 1)
+    flat = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    order = np.argsort(flat, kind="stable")
+    start = np.zeros(int(dims.prod()) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=int(dims.prod())), out=start[1:])
+    return Buckets(lo, size, dims, start, np.ascontiguousarray(points[order]))
 
 
 def build(points: np.ndarray, leaf_size: int = LEAF_SIZE) -> KDTree:
@@ -99,7 +146,7 @@ def build(points: np.ndarray, leaf_size: int = LEAF_SIZE) -> KDTree:
     order = np.asarray(leaves, dtype=np.int64)
     as_int = lambda v: np.asarray(v, dtype=np.int64)  # noqa: E731
     return KDTree(np.ascontiguousarray(points[order]), order, np.asarray(lo), np.asarray(hi), as_int(left),
-                  as_int(right), as_int(start), as_int(end))
+                  as_int(right), as_int(start), as_int(end), _buckets(points))
 
 
 if _NUMBA:
@@ -114,6 +161,26 @@ if _NUMBA:
         t = max(lo[n, 2] - qz, qz - hi[n, 2], 0.0)
         d += t * t
         return d
+
+    @numba.njit(cache=True, inline="always")
+    def nearest_in_buckets(qx, qy, qz, lo, size, dims, start, pts):
+        """Squared distance from q to its nearest cloud point among the 27 cubes around
+        q's (`Buckets`), and whether that is exact: it is when that distance is <= the
+        cube side, since every point outside the 27 cubes lies farther than that."""
+        fx, fy, fz = (qx - lo[0]) / size, (qy - lo[1]) / size, (qz - lo[2]) / size
+        if not (0.0 <= fx < dims[0] and 0.0 <= fy < dims[1] and 0.0 <= fz < dims[2]):
+            return np.inf, False
+        ix, iy, iz = int(fx), int(fy), int(fz)
+        best = np.inf
+        for a in range(max(ix - 1, 0), min(ix + 2, dims[0])):
+            for b in range(max(iy - 1, 0), min(iy + 2, dims[1])):
+                row = (a * dims[1] + b) * dims[2]
+                for i in range(start[row + max(iz - 1, 0)], start[row + min(iz + 2, dims[2])]):
+                    dx, dy, dz = pts[i, 0] - qx, pts[i, 1] - qy, pts[i, 2] - qz
+                    d = dx * dx + dy * dy + dz * dz
+                    if d < best:
+                        best = d
+        return best, best <= size * size
 
     @numba.njit(cache=True, inline="always")
     def nearest_one(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d):
