@@ -28,7 +28,7 @@ points that cannot change either term:
 
   A point in a cell whose bound is >= the SPF threshold counts in no SPF, and one in a
   sign-safe cell has no ERF: a point in a cell that is both is not searched at all
-  (one read of `CloudIndex.skips`). Points outside both fields, or in a cell without a
+  (one read of `CloudIndex.cell_codes`). Points outside both fields, or in a cell without a
   list, are searched in the tree.
 
 Without autograd (`original_terms`) the kernel poses each hand's surface points itself
@@ -71,6 +71,8 @@ MAX_CANDIDATES = 48
 #: most cells (per axis) beyond its centre's cell that a hand sub-sphere may reach and
 #: still be skipped whole (`CloudIndex.ball_skips`; the ShadowHand's reach 1-4 near cells).
 BALL_REACH = 4
+#: `CloudIndex.cell_codes` of a cell whose points are skipped, and of one without a list.
+SKIP, SEARCH = -1, -2
 FAR_CANDIDATES = 64
 
 numba = kernels.numba
@@ -119,7 +121,7 @@ class CloudIndex:
 
     def ball_skips(self, threshold: float, erf: bool, spf: bool) -> tuple[np.ndarray, np.ndarray]:
         """(BALL_REACH + 1, C^3) bool per field (near, far): row k says that every cell
-        within k cells (along each axis) of this one allows a skip (`skips`), so that a
+        within k cells (along each axis) of this one allows a skip (`cell_codes`), so that a
         ball reaching at most k cells beyond its centre's cell changes neither term.
         Kept per setting."""
         from scipy.ndimage import minimum_filter
@@ -129,20 +131,28 @@ class CloudIndex:
         if key not in cache:
             # Cells beyond the field count as not skippable: a ball leaving it is searched.
             cache[key] = tuple(np.ascontiguousarray(np.stack([
-                minimum_filter(skip, size=2 * k + 1, mode="constant", cval=False).ravel()
-                for k in range(BALL_REACH + 1)])) for skip in self.skips(threshold, erf, spf))
+                minimum_filter(code == SKIP, size=2 * k + 1, mode="constant", cval=False).ravel()
+                for k in range(BALL_REACH + 1)])) for code in self.cell_codes(threshold, erf, spf))
         return cache[key]
 
-    def skips(self, threshold: float, erf: bool, spf: bool) -> tuple[np.ndarray, np.ndarray]:
-        """(C, C, C) bool per field (near, far): the cell's points change neither term
-        computed (their bound is >= `threshold` when the SPF is, and the cell is
-        sign-safe when the ERF is), so the kernels skip them on one read. Kept per
-        setting (a few hundred kB)."""
-        cache = vars(self).setdefault("_skips", {})
+    def cell_codes(self, threshold: float, erf: bool, spf: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(C, C, C) int32 per field (near, far), what the kernels do with a point of the
+        cell, in one read: `SKIP` (-1: its points change neither term computed, their
+        bound being >= `threshold` when the SPF is, the cell sign-safe when the ERF
+        is), `SEARCH` (-2: no list, the tree), else start << 8 | length of its list in
+        `candidates`. Kept per setting (a few hundred kB)."""
+        cache = vars(self).setdefault("_codes", {})
         key = (float(threshold), bool(erf), bool(spf))
         if key not in cache:
-            cache[key] = tuple(np.ascontiguousarray((f.bound >= threshold if spf else np.ones(f.bound.shape, bool))
-                                                    & (f.sign_safe if erf else True)) for f in (self.near, self.far))
+            out = []
+            for f in (self.near, self.far):
+                skip = (f.bound >= threshold if spf else np.ones(f.bound.shape, bool)) & (f.sign_safe if erf else True)
+                start, length = f.offsets[:-1].astype(np.int64), np.diff(f.offsets).astype(np.int64)
+                if start.max(initial=0) >= 1 << 23 or length.max(initial=0) > 255:
+                    raise ValueError("cell lists too long for the kernels' codes (at most 2^23 entries, 255 per cell)")
+                code = np.where(length > 0, (start << 8) | length, SEARCH)
+                out.append(np.ascontiguousarray(np.where(skip.ravel(), SKIP, code).astype(np.int32).reshape(skip.shape)))
+            cache[key] = tuple(out)
         return cache[key]
 
 
@@ -150,36 +160,42 @@ if kernels.available():
 
     @numba.njit(cache=True, inline="always")
     def _cell(qx, qy, qz, lo, size, cells):
-        """Flat index of the cell holding the point, or -1 outside the field."""
-        fx = (qx - lo[0]) / size[0]
+        """Flat index of the cell holding the point, or -1 outside the field. (A point
+        within float rounding of a cell's face may land in the neighbour: every bound and
+        list holds for its closed cell, so that moves a term by rounding at most.)"""
+        fx = (qx - lo[0]) * (1.0 / size[0])
         if not 0.0 <= fx < cells:  # each axis tested as it comes: most far points fail the first
             return -1
-        fy = (qy - lo[1]) / size[1]
+        fy = (qy - lo[1]) * (1.0 / size[1])
         if not 0.0 <= fy < cells:
             return -1
-        fz = (qz - lo[2]) / size[2]
+        fz = (qz - lo[2]) * (1.0 / size[2])
         if not 0.0 <= fz < cells:
             return -1
         return (int(fx) * cells + int(fy)) * cells + int(fz)
 
     @numba.njit(cache=True, inline="always")
     def _search(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d,
-                near_lo, near_size, near_cells, near_skip, near_offsets, near_candidates,
-                far_lo, far_size, far_cells, far_skip, far_offsets, far_candidates):
+                near_lo, near_size, near_cells, near_code, near_candidates,
+                far_lo, far_size, far_cells, far_code, far_candidates):
         """Nearest cloud point (leaf order) of q and its squared distance, or (-1, inf)
         where q's cell shows it changes neither term (bounds and lists: flat fields)."""
         first, last, listed = 0, 0, near_candidates  # the cell's candidate list, if it has one
         c = _cell(qx, qy, qz, near_lo, near_size, near_cells)
         if c >= 0:
-            if near_skip[c]:
+            code = near_code[c]
+            if code == SKIP:
                 return -1, np.inf
-            first, last, listed = near_offsets[c], near_offsets[c + 1], near_candidates
+            if code >= 0:
+                first, last, listed = code >> 8, (code >> 8) + (code & 255), near_candidates
         else:
             c = _cell(qx, qy, qz, far_lo, far_size, far_cells)
             if c >= 0:
-                if far_skip[c]:
+                code = far_code[c]
+                if code == SKIP:
                     return -1, np.inf
-                first, last, listed = far_offsets[c], far_offsets[c + 1], far_candidates
+                if code >= 0:
+                    first, last, listed = code >> 8, (code >> 8) + (code & 255), far_candidates
         if last > first:  # every point that can be nearest is in the cell's list
             at, d2 = -1, np.inf
             for k in range(first, last):
@@ -193,14 +209,14 @@ if kernels.available():
 
     @numba.njit(parallel=True, cache=True)
     def _terms(points, pts, nrm, lo, hi, left, right, start, end,
-               near_lo, near_size, near_skip, near_offsets, near_candidates,
-               far_lo, far_size, far_skip, far_offsets, far_candidates,
+               near_lo, near_size, near_code, near_candidates,
+               far_lo, far_size, far_code, far_candidates,
                threshold, want_erf, want_spf, want_index):  # pragma: no cover - compiled
         # points: (N, B, 3) point-major, as HandModel poses them; blocks of grasps keep the
         # reads in memory order while each grasp walks its points in order (warm start).
         n, b = points.shape[0], points.shape[1]
-        near_cells, far_cells = near_skip.shape[0], far_skip.shape[0]
-        ns, fs = near_skip.ravel(), far_skip.ravel()
+        near_cells, far_cells = near_code.shape[0], far_code.shape[0]
+        ns, fs = near_code.ravel(), far_code.ravel()
         erf = np.zeros(b, dtype=np.float64)
         total = np.zeros(b, dtype=np.float64)
         count = np.zeros(b, dtype=np.float64)
@@ -215,8 +231,8 @@ if kernels.available():
                 for g in range(g0, g1):
                     qx, qy, qz = float(points[j, g, 0]), float(points[j, g, 1]), float(points[j, g, 2])
                     at, d2 = _search(qx, qy, qz, guess[g - g0], pts, lo, hi, left, right, start, end, stack, stack_d,
-                                     near_lo, near_size, near_cells, ns, near_offsets, near_candidates,
-                                     far_lo, far_size, far_cells, fs, far_offsets, far_candidates)
+                                     near_lo, near_size, near_cells, ns, near_candidates,
+                                     far_lo, far_size, far_cells, fs, far_candidates)
                     if at < 0:
                         continue
                     guess[g - g0] = at
@@ -236,8 +252,8 @@ if kernels.available():
 
     @numba.njit(parallel=True, cache=True)
     def _posed_terms(pose, local, sub_c, sub_l, sub_m, near_k, far_k, near_ball, far_ball, pts, nrm, lo, hi, left,
-                     right, start, end, near_lo, near_size, near_skip, near_offsets, near_candidates,
-                     far_lo, far_size, far_skip, far_offsets, far_candidates,
+                     right, start, end, near_lo, near_size, near_code, near_candidates,
+                     far_lo, far_size, far_code, far_candidates,
                      threshold, want_erf, want_spf):  # pragma: no cover - compiled
         # `_terms` with each grasp's points posed here from its link poses (B, L, 12) and
         # the link-frame points (N, 3), grasp by grasp (no posed-point buffer to write and
@@ -246,8 +262,8 @@ if kernels.available():
         # skipped whole where near_ball[k] (far_ball[k]) says that every cell that near
         # allows a skip (`CloudIndex.ball_skips`).
         b, n_sub, n = pose.shape[0], sub_c.shape[0], local.shape[0]
-        near_cells, far_cells = near_skip.shape[0], far_skip.shape[0]
-        ns, fs = near_skip.ravel(), far_skip.ravel()
+        near_cells, far_cells = near_code.shape[0], far_code.shape[0]
+        ns, fs = near_code.ravel(), far_code.ravel()
         erf = np.zeros(b, dtype=np.float64)
         total = np.zeros(b, dtype=np.float64)
         count = np.zeros(b, dtype=np.float64)
@@ -272,8 +288,8 @@ if kernels.available():
                         break
                     qx, qy, qz = kernels._pose(pose, g, link, local[j, 0], local[j, 1], local[j, 2])
                     at, d2 = _search(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d,
-                                     near_lo, near_size, near_cells, ns, near_offsets, near_candidates,
-                                     far_lo, far_size, far_cells, fs, far_offsets, far_candidates)
+                                     near_lo, near_size, near_cells, ns, near_candidates,
+                                     far_lo, far_size, far_cells, fs, far_candidates)
                     if at < 0:
                         continue
                     guess = at
@@ -474,10 +490,10 @@ def _run(surface: torch.Tensor, index: CloudIndex, threshold: float, erf: bool, 
     kdtree.set_threads(torch.get_num_threads())
     array = flat.transpose(0, 1).numpy()  # (N, B, 3): the posed points' own layout
     t, near, far = index.tree, index.near, index.far
-    near_skip, far_skip = index.skips(float(threshold), erf, spf)
+    near_code, far_code = index.cell_codes(float(threshold), erf, spf)
     return lead, _terms(array, t.points, index.normals, t.node_lo, t.node_hi, t.left, t.right, t.start, t.end,
-                        near.lo, near.size, near_skip, near.offsets, near.candidates,
-                        far.lo, far.size, far_skip, far.offsets, far.candidates, float(threshold), erf, spf, want_index)
+                        near.lo, near.size, near_code, near.candidates,
+                        far.lo, far.size, far_code, far.candidates, float(threshold), erf, spf, want_index)
 
 
 def original_terms(layout, rotations: torch.Tensor, translations: torch.Tensor, index: CloudIndex,
@@ -501,7 +517,7 @@ def original_terms(layout, rotations: torch.Tensor, translations: torch.Tensor, 
     kdtree.set_threads(torch.get_num_threads())
     pose = kernels.link_pose_array(rotations, translations)
     t, near, far = index.tree, index.near, index.far
-    near_skip, far_skip = index.skips(float(threshold), erf, spf)
+    near_code, far_code = index.cell_codes(float(threshold), erf, spf)
     near_ball, far_ball = index.ball_skips(float(threshold), erf, spf)
 
     def reach(field: CellField) -> np.ndarray:  # cells beyond its centre's that each sub-sphere reaches
@@ -510,8 +526,8 @@ def original_terms(layout, rotations: torch.Tensor, translations: torch.Tensor, 
 
     e, total, count = _posed_terms(pose, layout.points, layout.sub_centres, layout.sub_link, layout.sub_members,
                                    reach(near), reach(far), near_ball, far_ball, t.points, index.normals, t.node_lo,
-                                   t.node_hi, t.left, t.right, t.start, t.end, near.lo, near.size, near_skip, near.offsets,
-                                   near.candidates, far.lo, far.size, far_skip, far.offsets, far.candidates,
+                                   t.node_hi, t.left, t.right, t.start, t.end, near.lo, near.size, near_code,
+                                   near.candidates, far.lo, far.size, far_code, far.candidates,
                                    float(threshold), erf, spf)
     as_out = lambda a: torch.from_numpy(a).to(rotations.dtype)  # noqa: E731
     return as_out(e), as_out(total / (count + 1e-5))
