@@ -9,9 +9,10 @@ Two state sets on a mug, each (n_grasps, n_proposals) as the guidance calls the 
   steps evaluate.
 
 For each set, the kinematics (`hand.point_sets`: forward kinematics, surface points,
-keypoints) and the energy calls are each timed back to back (after an untimed call),
-in two rounds over all of them, `repeats` calls each in all, medians;
-`*_over_kinematics` is the energy call's median over the kinematics' median.
+keypoints) and the energy calls are each timed back to back (after an untimed call):
+the kinematics, `eff` and `original` calls in four rounds taking turns (2 x `repeats`
+calls each), the slower ones in two (`repeats` each); medians. `*_over_kinematics` is
+the energy call's median over the kinematics' median.
 """
 
 from __future__ import annotations
@@ -103,19 +104,24 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
                 surface = hand.point_sets(h).surface.reshape(-1, 3).double().numpy()
                 calls["scipy_search"] = lambda q=surface: scipy_tree.query(q, k=1, workers=-1)
             times: dict[str, list[float]] = {k: [] for k in calls}
-            # Each call timed back to back after an untimed one, in two rounds over all
-            # calls (load drift hits every part alike). Timed right after a long call of
-            # another kind, the 10 ms kinematics measured up to 2x slower (its threads
-            # and caches gone cold), which flattered every ratio over it.
-            for _ in range(2):
-                for key, fn in calls.items():
-                    fn()
-                    for _ in range(max(1, (repeats + 1) // 2)):
-                        sync()
-                        start = time.perf_counter()
+            # Each call timed back to back after an untimed one. Timed right after a long
+            # call of another kind, the 10 ms kinematics measured up to 2x slower (its
+            # threads and caches gone cold), which flattered every ratio over it. The
+            # three calls of the headline ratios (kinematics, eff, original: 10-50 ms
+            # each) take turns in four rounds within a second or two, so that the load
+            # drift of a shared machine hits them alike; the slow ones follow, in two.
+            fast = ("kinematics", "eff", "original")
+            for keys, rounds in ((fast, 4), (tuple(k for k in calls if k not in fast), 2)):
+                for _ in range(rounds):
+                    for key in keys:
+                        fn = calls[key]
                         fn()
-                        sync()
-                        times[key].append(time.perf_counter() - start)
+                        for _ in range(max(1, (repeats + 1) // 2)):
+                            sync()
+                            start = time.perf_counter()
+                            fn()
+                            sync()
+                            times[key].append(time.perf_counter() - start)
             med = {k: statistics.median(v) for k, v in times.items()}
             row = {"kinematics_ms": 1e3 * med["kinematics"]}
             for v in energies:
