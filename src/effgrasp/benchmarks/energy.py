@@ -10,8 +10,8 @@ Two state sets on a mug, each (n_grasps, n_proposals) as the guidance calls the 
 
 For each set, the kinematics (`hand.point_sets`: forward kinematics, surface points,
 keypoints) and the energy calls are each timed back to back (after an untimed call):
-the kinematics, `eff` and `original` calls in four rounds taking turns (2 x `repeats`
-calls each), the slower ones in two (`repeats` each); medians. `*_over_kinematics` is
+the kinematics, `eff`, `eff_torch` and `original` calls in four rounds taking turns
+(2 x `repeats` calls each), the slower ones in two (`repeats` each); medians. `*_over_kinematics` is
 the energy call's median over the kinematics' median.
 """
 
@@ -107,10 +107,11 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
             # Each call timed back to back after an untimed one. Timed right after a long
             # call of another kind, the 10 ms kinematics measured up to 2x slower (its
             # threads and caches gone cold), which flattered every ratio over it. The
-            # three calls of the headline ratios (kinematics, eff, original: 10-50 ms
-            # each) take turns in four rounds within a second or two, so that the load
-            # drift of a shared machine hits them alike; the slow ones follow, in two.
-            fast = ("kinematics", "eff", "original")
+            # calls of the headline ratios (kinematics, eff, original: 10-50 ms each) and
+            # eff_torch take turns in four rounds within a second or two, so that the
+            # load drift of a shared machine hits them alike; the slow ones (0.5-1 s)
+            # follow, in two.
+            fast = ("kinematics", "eff", "eff_torch", "original")
             for keys, rounds in ((fast, 4), (tuple(k for k in calls if k not in fast), 2)):
                 for _ in range(rounds):
                     for key in keys:
