@@ -179,23 +179,18 @@ if kernels.available():
                 near_lo, near_size, near_cells, near_code, near_candidates,
                 far_lo, far_size, far_cells, far_code, far_candidates):
         """Nearest cloud point (leaf order) of q and its squared distance, or (-1, inf)
-        where q's cell shows it changes neither term (bounds and lists: flat fields)."""
-        first, last, listed = 0, 0, near_candidates  # the cell's candidate list, if it has one
+        where q's cell shows it changes neither term (`CloudIndex.cell_codes`)."""
+        code, listed = SEARCH, near_candidates  # outside both fields: the tree
         c = _cell(qx, qy, qz, near_lo, near_size, near_cells)
         if c >= 0:
             code = near_code[c]
-            if code == SKIP:
-                return -1, np.inf
-            if code >= 0:
-                first, last, listed = code >> 8, (code >> 8) + (code & 255), near_candidates
         else:
             c = _cell(qx, qy, qz, far_lo, far_size, far_cells)
             if c >= 0:
-                code = far_code[c]
-                if code == SKIP:
-                    return -1, np.inf
-                if code >= 0:
-                    first, last, listed = code >> 8, (code >> 8) + (code & 255), far_candidates
+                code, listed = far_code[c], far_candidates
+        if code == SKIP:
+            return -1, np.inf
+        first, last = (code >> 8, (code >> 8) + (code & 255)) if code >= 0 else (0, 0)
         if last > first:  # every point that can be nearest is in the cell's list
             at, d2 = -1, np.inf
             for k in range(first, last):
