@@ -150,8 +150,11 @@ def build(points: np.ndarray, leaf_size: int = LEAF_SIZE) -> KDTree:
 
 
 if _NUMBA:
+    # Plain compiled functions, not inlined into their callers' numba IR: inlined, the
+    # searches made the energy kernel's first compile 29 s instead of 22 s, for the same
+    # run time (measured on the 2-core CPU).
 
-    @numba.njit(cache=True, inline="always")
+    @numba.njit(cache=True)
     def _box_distance2(qx, qy, qz, lo, hi, n):
         d = 0.0
         t = max(lo[n, 0] - qx, qx - hi[n, 0], 0.0)
@@ -162,7 +165,7 @@ if _NUMBA:
         d += t * t
         return d
 
-    @numba.njit(cache=True, inline="always")
+    @numba.njit(cache=True)
     def nearest_in_buckets(qx, qy, qz, lo, size, dims, start, pts):
         """Squared distance from q to its nearest cloud point among the 27 cubes around
         q's (`Buckets`), and whether that is exact: it is when that distance is <= the
@@ -182,7 +185,7 @@ if _NUMBA:
                         best = d
         return best, best <= size * size
 
-    @numba.njit(cache=True, inline="always")
+    @numba.njit(cache=True)
     def nearest_one(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d):
         """Exact nearest cloud point (leaf order) of q and its squared distance, searched
         from `guess` (any leaf-order point: the nearer, the fewer nodes are opened).
