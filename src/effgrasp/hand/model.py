@@ -81,8 +81,8 @@ class ClusterLayout:
     (`effgrasp.energy.kernels.posed_extremes`). Rows follow `HandModel`'s orders.
 
     Attributes:
-        points: (N, 3) surface points in their link's frame; point_link (N,) the link
-            (index into `surface_links`) of each.
+        points: (N, 3) surface points in their link's frame (`surface_link_index`
+            gives each one's link).
         sphere_centres: (C, 3) link-frame centres of the clusters, sphere_link (C,),
             sphere_radius (C,), sphere_children (C, S) their sub-spheres padded with C2.
         sub_centres: (C2, 3), sub_link (C2,), sub_radius (C2,): the sub-spheres;
@@ -91,7 +91,6 @@ class ClusterLayout:
     """
 
     points: np.ndarray
-    point_link: np.ndarray
     sphere_centres: np.ndarray
     sphere_link: np.ndarray
     sphere_radius: np.ndarray
@@ -577,11 +576,11 @@ class HandModel:
             def arr(x: torch.Tensor, dtype) -> np.ndarray:
                 return np.ascontiguousarray(x.detach().cpu().numpy().astype(dtype))
 
-            points, point_link = cat(self._surface_local_h)
+            points, _ = cat(self._surface_local_h)
             spheres, sphere_link = cat(self._sphere_local_h)
             subs, sub_link = cat(self._subsphere_local_h)
             self._cluster_layout = ClusterLayout(
-                points=points, point_link=point_link,
+                points=points,
                 sphere_centres=spheres, sphere_link=sphere_link,
                 sphere_radius=arr(self.sphere_radius, np.float64),
                 sphere_children=arr(self.sphere_children, np.int64),
