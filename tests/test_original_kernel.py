@@ -143,3 +143,21 @@ def test_energy_values_and_gradients_match_the_scipy_search(hand: ShadowHand) ->
         grads.append(x.grad)
     assert grads[0].abs().sum() > 0
     torch.testing.assert_close(grads[0], grads[1], atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("kwargs", [{"use_erf": False}, {"use_spf": False}, {"spf_threshold": 0.05}])
+def test_term_switches_and_threshold_match_the_search_over_every_point(hand: ShadowHand, kwargs: dict) -> None:
+    """The compiled search's skips (cell codes, whole sub-spheres) depend on which terms
+    are on and on the SPF threshold: each setting must still give the terms of the
+    search over every point."""
+    from energy_reference import reference_energy
+
+    obj = make_object("mug", seed=0)
+    original_kernel.cloud_index(obj.points, obj.normals)  # built: the call takes it
+    h = torch.cat([near_states(hand, obj, 2, 32, seed=6).reshape(64, -1), random_states(hand, 64, seed=6)])
+    energy = PhysicsEnergy(variant="original", **kwargs)
+    assert energy._original_index(hand, obj, h) is not None
+    with torch.no_grad():
+        new, old = energy(hand, obj, h), reference_energy(energy, hand, obj, h)
+    for name in ("erf", "spf", "total"):
+        assert torch.allclose(getattr(new, name), getattr(old, name), atol=1e-7, rtol=0), (kwargs, name)
