@@ -166,7 +166,7 @@ class PhysicsEnergy:
             return None
         return max(self.spf_threshold, self.original_reach) + grid_error(obj) + SLACK
 
-    def _original_culled(self, hand, obj, pts, obj_points: torch.Tensor, zero: torch.Tensor):
+    def _original_culled(self, hand, obj, pts, obj_points: torch.Tensor, zero: torch.Tensor, reach: float):
         """DGA's ERF and SPF from one nearest-point search over the hand points near the object.
 
         A hand point whose grid SDF is >= reach = max(spf_threshold, original_reach) +
@@ -174,9 +174,8 @@ class PhysicsEnergy:
         point (the cloud lies on that surface): it never counts in the SPF, exactly. It
         is also >= original_reach outside the object, where DGA's sign (the nearest
         cloud point's normal) is positive unless the cloud misplaces it; such a point is
-        taken as not penetrating.
+        taken as not penetrating. `reach` is `_original_reach`'s.
         """
-        reach = self._original_reach(hand, obj)
         rows, idx = points_below(obj, hand, pts, reach)
         surface = pts.surface.reshape(-1, pts.surface.shape[-2], 3)
         p = surface[rows, idx]
@@ -277,9 +276,10 @@ class PhysicsEnergy:
             return self._fused(hand, obj, h)
         cull = (self.use_erf or self.use_spf) and _can_cull(hand, obj) and (
             self.variant == "eff" or self.original_reach is not None)
-        index = None  # the original forms' compiled search, which poses the points itself without autograd
-        if self.variant == "original" and (self.use_erf or self.use_spf) and self._original_reach(hand, obj) is None:
-            index = self._original_index(hand, obj, h)
+        searched = self.variant == "original" and (self.use_erf or self.use_spf)
+        reach = self._original_reach(hand, obj) if searched else None
+        # The original forms' compiled search, which poses the points itself without autograd.
+        index = self._original_index(hand, obj, h) if searched and reach is None else None
         posed_only = index is not None and not (torch.is_grad_enabled() and h.requires_grad)
         pts = hand.point_sets(h, spheres=cull, surface=not posed_only)
         zero = torch.zeros(pts.palm.shape[:-1], dtype=pts.palm.dtype, device=pts.palm.device)
@@ -303,8 +303,8 @@ class PhysicsEnergy:
             if self.use_srf:
                 srf = terms.srf_eff(pts.keypoints, hand.keypoint_pair_mask, self.tau_self)
         else:
-            if (self.use_erf or self.use_spf) and self._original_reach(hand, obj) is not None:
-                erf, spf = self._original_culled(hand, obj, pts, obj_points, zero)
+            if reach is not None:
+                erf, spf = self._original_culled(hand, obj, pts, obj_points, zero, reach)
             elif index is not None:
                 erf, spf = self._original_compiled(index, hand, pts, obj, obj_points, zero)
             elif self.use_erf or self.use_spf:  # one nearest-point search for both terms
