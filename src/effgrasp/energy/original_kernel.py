@@ -202,6 +202,15 @@ if kernels.available():
             return at, d2
         return kdtree.nearest_one(qx, qy, qz, guess, pts, lo, hi, left, right, start, end, stack, stack_d)
 
+    @numba.njit(cache=True, inline="always")
+    def _contribution(qx, qy, qz, at, d2, pts, nrm, threshold):
+        """What hand point q with nearest cloud point `at` (squared distance d2) adds to
+        DGA's terms: its penetration -(q - x) . n (the ERF takes the max) and its
+        distance with a count of 1 when under `threshold` (the SPF's mean), else 0, 0."""
+        signed = (qx - pts[at, 0]) * nrm[at, 0] + (qy - pts[at, 1]) * nrm[at, 1] + (qz - pts[at, 2]) * nrm[at, 2]
+        d = np.sqrt(d2)
+        return -signed, (d, 1.0) if d < threshold else (0.0, 0.0)
+
     @numba.njit(parallel=True, cache=True)
     def _terms(points, pts, nrm, lo, hi, left, right, start, end,
                near_lo, near_size, near_code, near_candidates,
@@ -233,16 +242,12 @@ if kernels.available():
                     guess[g - g0] = at
                     if want_index:
                         index[g, j] = at
-                    if want_erf:
-                        signed = (qx - pts[at, 0]) * nrm[at, 0] + (qy - pts[at, 1]) * nrm[at, 1] + \
-                            (qz - pts[at, 2]) * nrm[at, 2]
-                        if -signed > erf[g]:
-                            erf[g] = -signed
+                    depth, (d, counted) = _contribution(qx, qy, qz, at, d2, pts, nrm, threshold)
+                    if want_erf and depth > erf[g]:
+                        erf[g] = depth
                     if want_spf:
-                        d = np.sqrt(d2)
-                        if d < threshold:
-                            total[g] += d
-                            count[g] += 1.0
+                        total[g] += d
+                        count[g] += counted
         return erf, total, count, index
 
     @numba.njit(parallel=True, cache=True)
@@ -254,7 +259,7 @@ if kernels.available():
         # the link-frame points (N, 3), grasp by grasp (no posed-point buffer to write and
         # read back), sub-sphere by sub-sphere (`ClusterLayout`): a sub-sphere whose ball
         # reaches near_k[t] (far_k[t]) cells beyond its centre's cell, -1 for too far, is
-        # skipped whole where near_ball[k] (far_ball[k]) says that every cell that near
+        # skipped whole where near_ball[k] (far_ball[k]) says that every cell that close
         # allows a skip (`CloudIndex.ball_skips`).
         b, n_sub, n = pose.shape[0], sub_c.shape[0], local.shape[0]
         near_cells, far_cells = near_code.shape[0], far_code.shape[0]
@@ -288,16 +293,12 @@ if kernels.available():
                     if at < 0:
                         continue
                     guess = at
-                    if want_erf:
-                        signed = (qx - pts[at, 0]) * nrm[at, 0] + (qy - pts[at, 1]) * nrm[at, 1] + \
-                            (qz - pts[at, 2]) * nrm[at, 2]
-                        if -signed > e:
-                            e = -signed
+                    depth, (d, counted) = _contribution(qx, qy, qz, at, d2, pts, nrm, threshold)
+                    if want_erf and depth > e:
+                        e = depth
                     if want_spf:
-                        d = np.sqrt(d2)
-                        if d < threshold:
-                            tot += d
-                            cnt += 1.0
+                        tot += d
+                        cnt += counted
             erf[g], total[g], count[g] = e, tot, cnt
         return erf, total, count
 
