@@ -277,10 +277,10 @@ class SDFGrid:
         the grid's partials on the free ones, so ``|grad|^2 <= 1 + sum of L_a^2`` over
         the axes along the face, for the cells on each face. The field is continuous and
         piecewise smooth, so the largest of these bounds over all cells holds between any
-        two points. For exact distances each L_a <= 1 (sqrt(3) overall), and a cell's
-        gradient has unit length where the distance is smooth: 1.3-1.6 on the shipped
-        shapes, and every cull in `effgrasp.energy` relies on it
-        (``sdf(p) >= sdf(c) - lipschitz * |p - c|``) and culls more the smaller it is.
+        two points. For exact distances each L_a <= 1, so the bound is at most sqrt(3);
+        where the distance is smooth a cell's partials make up a unit gradient, and the
+        bound is 1.3-1.6 on the shipped shapes. Every cull in `effgrasp.energy` relies on
+        it (``sdf(p) >= sdf(c) - lipschitz * |p - c|``) and culls more the smaller it is.
         """
         if self._lipschitz is None:
             v = self.values.double()
