@@ -8,12 +8,15 @@ What counts as the user's problem: `UserError` (raised by the CLIs themselves),
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from collections.abc import Iterable
+from pathlib import Path
 from typing import NoReturn
 
 from ..errors import InputError
 
-__all__ = ["USER_ERRORS", "OneLineArgumentParser", "UserError", "fail", "one_line", "report",
+__all__ = ["USER_ERRORS", "OneLineArgumentParser", "UserError", "check_output", "fail", "one_line", "report",
            "unwrap_instantiation_error"]
 
 
@@ -69,3 +72,31 @@ class OneLineArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         fail(self.prog, f"{message} (see {self.prog} --help)")
+
+
+def check_output(path: str | os.PathLike[str], option: str,
+                 inputs: Iterable[str | os.PathLike[str] | None] = ()) -> Path:
+    """Refuse, before any work, an output path that a write would destroy the wrong file at.
+
+    Args:
+        path: the output file the command will write (atomically).
+        option: how the user named it, with its separator (``"--out "``, ``"out="``): the
+            message reads `option` followed by the path.
+        inputs: files the command reads; writing over one of them would lose it.
+
+    Returns:
+        `path` as a Path.
+
+    Raises:
+        UserError: `path` is a directory, or one of `inputs`.
+    """
+    out = Path(path)
+    if out.is_dir():
+        raise UserError(f"{option}{out}: is a directory; give a file path")
+    for source in inputs:
+        if source is None:
+            continue
+        same = out.exists() and Path(source).exists() and os.path.samefile(out, source)
+        if same or out.resolve() == Path(source).resolve():
+            raise UserError(f"{option}{out}: is also an input ({source}); writing there would destroy it")
+    return out

@@ -3,7 +3,10 @@
 Simulates every grasp of a grasp file with the protocol of effgrasp.sim, writes the
 metrics JSON and prints a short table. Protocol constants can be overridden with
 `--set field=value` (e.g. `--set dt=0.00833 --set solver_iterations=150`), MuJoCo's own
-settings with `--set mujoco.field=value` (e.g. `--set mujoco.impratio=20`).
+settings with `--set mujoco.field=value` (e.g. `--set mujoco.impratio=20`). Values are
+read by the field's type (`effgrasp.sim.protocol.parse_field_value`): flags take
+true/false, 1/0 or yes/no, tuples a comma list (`--set directions=+x,-x`); a value of
+the wrong type or out of range ends the run with one line naming the field (exit 2).
 `--engine pybullet|mujoco|both` picks the engine; `both` also prints the two engines'
 Suc.6 agreement, Cohen's kappa and the 2x2 table, overall and per object.
 """
@@ -11,11 +14,14 @@ Suc.6 agreement, Cohen's kappa and the 2x2 table, overall and per object.
 from __future__ import annotations
 
 import argparse
-import ast
+import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
-from .errors import OneLineArgumentParser, fail, report
+from .errors import USER_ERRORS, OneLineArgumentParser, UserError, check_output, fail, one_line, report
+
+PROG = "effgrasp-eval"
 
 __all__ = ["build_parser", "main"]
 
@@ -23,7 +29,7 @@ __all__ = ["build_parser", "main"]
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of effgrasp-eval."""
     parser = OneLineArgumentParser(
-        prog="effgrasp-eval",
+        prog=PROG,
         description="Simulate grasps in pybullet and/or MuJoCo: Suc.6, Suc.1, Pen (mm), Div, valid.",
     )
     parser.add_argument(
@@ -33,9 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="metrics JSON to write")
     parser.add_argument(
         "--workers",
-        type=int,
+        type=_positive_int,
         default=None,
-        help="worker processes (default: all cores)",
+        help="worker processes, >= 1 (default: all cores)",
     )
     parser.add_argument(
         "--seed", type=int, default=0, help="seed of the Pen surface sampling"
@@ -64,57 +70,85 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="override a SimProtocol field (repeatable), e.g. --set dt=0.008333 --set reset_between_directions=True; "
-        "mujoco.FIELD=VALUE overrides a MujocoSettings field",
+        help="override a SimProtocol field (repeatable), e.g. --set dt=0.008333 --set reset_between_directions=true "
+        "--set directions=+x,-x; mujoco.FIELD=VALUE overrides a MujocoSettings field",
     )
     return parser
+
+
+def _positive_int(text: str) -> int:
+    """argparse type of --workers: an integer >= 1 (0 or a negative count is refused, not clamped)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return value
 
 
 def _mujoco_settings(overrides: Sequence[str]) -> dict:
     """The `--set mujoco.FIELD=VALUE` overrides as a MujocoSettings dict (bad: exit 2)."""
     from effgrasp.sim.mujoco_world import MujocoSettings
+    from effgrasp.sim.protocol import parse_overrides
 
-    values = {}
-    for item in overrides:
-        key, raw = item.split("=", 1)
-        try:
-            values[key.strip().removeprefix("mujoco.")] = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            values[key.strip().removeprefix("mujoco.")] = raw
     try:
+        # Typed by MujocoSettings' own field types, as the protocol's fields are.
+        values = parse_overrides(MujocoSettings, [item.strip().removeprefix("mujoco.") for item in overrides])
         return MujocoSettings.from_dict(values).to_dict()
     except (TypeError, ValueError) as exc:
-        fail("effgrasp-eval", f"bad --set: {exc}")
+        fail(PROG, f"bad --set: {one_line(exc)}")
 
 
 def _protocol(overrides: Sequence[str]):
     """The SimProtocol with the `--set` overrides; a bad one ends the run (one line, exit 2)."""
     from effgrasp.sim import SimProtocol
 
-    values = {}
-    for item in overrides:
-        if "=" not in item:
-            fail("effgrasp-eval", f"--set expects FIELD=VALUE, got {item!r}")
-        key, raw = item.split("=", 1)
-        try:
-            values[key.strip()] = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            values[key.strip()] = raw  # a bare string such as collision=capsules
     try:
-        return SimProtocol().replace(**values) if values else SimProtocol()
-    except (TypeError, ValueError) as exc:
-        fail("effgrasp-eval", f"bad --set: {exc}")
+        return SimProtocol.from_overrides(overrides)
+    except (TypeError, ValueError) as exc:  # ConfigError: no '=', unknown field, bad type or range
+        fail(PROG, f"bad --set: {one_line(exc)}")
+
+
+def _check_out(out: str, grasps: str) -> Path:
+    """Refuse, before any work, an --out that the metrics cannot be written to, or that would
+    destroy a file (the grasp file itself, a directory)."""
+    path = check_output(out, "--out ", [grasps])
+    parent = path.parent if str(path.parent) else Path(".")
+    existing = next((p for p in (parent, *parent.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise UserError(f"--out {out}: {existing} is not a directory")
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: cannot write in {existing} (permission denied)")
+    return path
+
+
+def _load_failures(metrics: dict) -> list[tuple[str, int]]:
+    """(description, grasps) of each object that failed to load: its name, its file and why."""
+    out = []
+    for f in metrics.get("failed_objects", []):
+        where = f.get("mesh_path")
+        file = f" ({where})" if where and str(where) not in f["error"] else ""  # most messages name it already
+        out.append((f"object {f['name']!r}{file}: {one_line(f['error'])}", int(f["n"])))
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
+    from effgrasp.io.grasps import load_grasps
     from effgrasp.sim import evaluate, iter_rows, write_json
 
     ours = [s for s in args.set if s.strip().startswith("mujoco.")]
     protocol = _protocol([s for s in args.set if s not in ours])
     settings = _mujoco_settings(ours)
     try:
+        out = _check_out(args.out, args.grasps)
+        # Read once here so that an empty file is refused before the workers start
+        # (evaluate reads it again: a grasp file is small next to its simulation).
+        if len(load_grasps(args.grasps)["states"]) == 0:
+            raise UserError(f"{args.grasps}: the grasp file holds no grasps (field 'states' has 0 rows); "
+                            "nothing to evaluate")
         metrics = evaluate(
             args.grasps,
             workers=args.workers,
@@ -126,9 +160,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             engine=args.engine,
             engine_settings=settings,
         )
-    except (FileNotFoundError, ValueError) as exc:  # InputError (bad grasp file) included
-        return report("effgrasp-eval", exc)
-    write_json(metrics, args.out)
+    except (*USER_ERRORS, ValueError) as exc:  # InputError (bad grasp file, bad setting) included
+        return report(PROG, exc)
+    failures = _load_failures(metrics)
+    if failures and len(failures) == len(metrics["objects"]):
+        # Nothing was simulated: no metrics file (an existing one keeps its results).
+        shown = "; ".join(text for text, _ in failures[:3])
+        shown += f"; and {len(failures) - 3} more" if len(failures) > 3 else ""
+        return report(PROG, f"{args.grasps}: no object could be loaded, nothing was simulated: {shown}")
+    for text, n in failures:
+        print(f"{PROG}: warning: {text}; its {n} grasp(s) count as failed", file=sys.stderr, flush=True)
+    try:
+        write_json(metrics, out)
+    except OSError as exc:
+        return report(PROG, f"--out {args.out}: cannot write the metrics: {exc.strerror or exc}")
     for line in iter_rows(metrics):
         print(line)
     for line in _engine_lines(metrics):

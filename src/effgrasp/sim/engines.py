@@ -107,6 +107,19 @@ def failed_verdict(directions: Sequence[str], error: str) -> dict:
 _PER_ENGINE = ("suc6", "suc1", "div", "div_objects", "valid", "errors")
 
 
+def _engine_verdict(row: dict, name: str) -> dict:
+    """Engine `name`'s verdict in a per-grasp result; a failed one when the result has none.
+
+    The evaluator gives every result all its engines' verdicts, also when the object
+    failed to load; a result without them (one from an older evaluator) failed before
+    any engine ran, so every engine failed it, with its error.
+    """
+    verdict_ = (row.get("engines") or {}).get(name)
+    if verdict_ is not None:
+        return verdict_
+    return failed_verdict(list(row.get("directions") or ()), row.get("error") or f"{name}: no verdict")
+
+
 def add_engine_metrics(metrics: dict, rows: Sequence[dict], states, index, objects, engines: Sequence[str],
                        valid_pen_mm: float) -> None:
     """Per-engine metrics and the Suc.6 agreement, into `metrics` (in place).
@@ -122,7 +135,7 @@ def add_engine_metrics(metrics: dict, rows: Sequence[dict], states, index, objec
 
     verdicts = {}
     for name in engines:
-        sub = [{**r["engines"][name], "pen_mm": r["pen_mm"] if r["pen_mm"] is not None else float("nan")}
+        sub = [{**_engine_verdict(r, name), "pen_mm": r["pen_mm"] if r["pen_mm"] is not None else float("nan")}
                for r in rows]
         m = aggregate(sub, states, index, objects, valid_pen_mm=valid_pen_mm)
         for key in _PER_ENGINE:

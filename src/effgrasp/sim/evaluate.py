@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from effgrasp.errors import ConfigError
 from effgrasp.sim.protocol import SimProtocol
 
 __all__ = ["GraspEvaluator", "default_workers", "evaluate", "iter_rows", "write_json"]
@@ -71,18 +72,22 @@ class GraspEvaluator:
         self.size_check = size_check
         self.engine, self.engine_settings = engine, dict(engine_settings or {})
         self.engines = engine_names(engine)
+        _import_pybullet_quietly()  # also MuJoCo's objects may go through pybullet (VHACD)
         self.worlds = {name: make_world(name, protocol, self.engine_settings) for name in self.engines}
         self.world = self.worlds[self.engines[0]]  # the primary engine
         self.geometry = HandGeometry(
             self.world.link_names, protocol.collision, protocol.n_hand_points, seed
         )
         self._objects: dict[str, Any] = {}
+        # Objects that failed to load: key -> (message, traceback). Loading is
+        # deterministic, so a missing or broken mesh is tried once, not once per grasp.
+        self._failed_objects: dict[str, tuple[str, str]] = {}
 
     def _object(self, entry: dict):
         from effgrasp.io.grasps import load_object
         from effgrasp.objects import default_cache_dir
 
-        key = repr(sorted((k, repr(v)) for k, v in entry.items()))
+        key = _object_key(entry)
         if key not in self._objects:
             obj = load_object(
                 entry,
@@ -110,10 +115,23 @@ class GraspEvaluator:
             "pen_mm": float("nan"),
             "error": None,
         }
+        from effgrasp.sim.engines import failed_verdict, verdict
+
+        result["engine"] = self.engine
+        failure = self._load_failure(entry)
+        if failure is not None:
+            # The object itself is bad (missing or broken mesh, implausible size under
+            # size_check="error"): every engine fails the grasp the same way, so that
+            # `engine="both"` reports exactly what each engine alone would.
+            result["error"] = result["object_error"] = failure[0]
+            result["traceback"] = failure[1]
+            result["engines"] = {name: failed_verdict(pr.directions, failure[0]) for name in self.engines}
+            for name in self.engines:
+                result[f"suc6_{name}"] = False
+            return result
         try:
             key, points, sdf, repair = self._object(entry)
             result["object_repair"] = repair
-            from effgrasp.sim.engines import failed_verdict, verdict
 
             outcome, verdicts = None, {}
             for name, world in self.worlds.items():
@@ -124,7 +142,6 @@ class GraspEvaluator:
                     continue
                 verdicts[name] = verdict(out)
                 outcome = outcome or out
-            result["engine"] = self.engine
             result["engines"] = verdicts
             primary = verdicts[self.engines[0]]
             for name, v in verdicts.items():
@@ -137,10 +154,56 @@ class GraspEvaluator:
             result["hand_in_object_mm"] = 1000.0 * pen["hand_in_object_m"]
             result["object_in_hand_mm"] = 1000.0 * pen["object_in_hand_m"]
             result.update(primary)  # suc6, suc1, directions, displacements, error
-        except Exception as exc:  # noqa: BLE001 - a bad mesh, a pybullet failure: this grasp fails, the run goes on
+        except Exception as exc:  # noqa: BLE001 - a pybullet or Pen failure: this grasp fails, the run goes on
             result["error"] = f"{type(exc).__name__}: {exc}"
             result["traceback"] = traceback.format_exc(limit=3)
+            # The grasp failed as a whole (its usual keys say so): the per-engine
+            # verdicts must agree, or suc6_<engine> would disagree with suc6.
+            result["engines"] = {name: failed_verdict(pr.directions, result["error"]) for name in self.engines}
+            for name in self.engines:
+                result[f"suc6_{name}"] = False
         return result
+
+    def _load_failure(self, entry: dict) -> tuple[str, str] | None:
+        """(message, traceback) when `entry`'s object cannot be loaded, else None (it is then cached)."""
+        key = _object_key(entry)
+        if key not in self._objects and key not in self._failed_objects:
+            try:
+                self._object(entry)
+            except Exception as exc:  # noqa: BLE001 - a bad object fails its own grasps only
+                self._failed_objects[key] = (f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=3))
+        return self._failed_objects.get(key)
+
+
+def _object_key(entry: dict) -> str:
+    """The cache key of a grasp file's object entry (its whole content)."""
+    return repr(sorted((k, repr(v)) for k, v in entry.items()))
+
+
+def _import_pybullet_quietly() -> None:
+    """Import pybullet with C-level stdout and stderr sent to /dev/null.
+
+    Its C code prints "pybullet build time ..." on import, on stderr with this build
+    (`world.quiet_stdout` silences stdout only), so a CLI whose contract is one line on
+    stderr (`prog: error: ...`) would print two. Later imports are cached and silent.
+    """
+    import sys
+
+    if "pybullet" in sys.modules:
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        for fd in saved:
+            os.dup2(devnull, fd)
+        import pybullet  # noqa: F401
+    finally:
+        for fd, copy in saved.items():
+            os.dup2(copy, fd)
+            os.close(copy)
+        os.close(devnull)
 
 
 def _init_worker(protocol: dict, seed: int, size_check: str = "warn", engine: str = "pybullet",
@@ -190,7 +253,7 @@ def evaluate(
 
     Args:
         grasps: a grasp-file path or a dict as returned by `effgrasp.io.load_grasps`.
-        workers: worker processes (default: all cores); 1 runs in this process.
+        workers: worker processes, >= 1 (default: all cores); 1 runs in this process.
         seed: seed of the surface sampling used by Pen (the simulation has no randomness).
         protocol: SimProtocol (or its dict); default DGA's constants.
         per_grasp: include a `per_grasp` list, file order.
@@ -210,11 +273,16 @@ def evaluate(
         `grasps_per_second`, `cpu_seconds`, and `per_grasp` if asked (each with the
         primary engine's `suc6`, `suc1`, `directions`, ..., and `engines`: every
         engine's verdicts). With several engines also `suc6_<engine>`, ... and
-        `agreement` (`effgrasp.sim.engines.add_engine_metrics`).
+        `agreement` (`effgrasp.sim.engines.add_engine_metrics`). An object that
+        cannot be loaded (missing or broken mesh) fails its own grasps only: its row
+        has `load_error` (the message; None for objects that loaded), its grasps'
+        results `object_error`, and `failed_objects` lists every such object
+        (`effgrasp.sim.metrics.aggregate`).
 
     Raises:
         FileNotFoundError, ValueError: a missing or malformed grasp file (naming the
             file and field), or states of a hand other than the simulated one.
+        ConfigError: `workers` < 1.
 
     Note:
         Workers are started with the "spawn" method (forking a process that has run
@@ -233,6 +301,11 @@ def evaluate(
     from effgrasp.sim.metrics import VALID_PEN_MM
 
     engines = engine_names(engine)  # an unknown engine fails before any work
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1
+    ):
+        # Refused, not clamped: 0 or a negative count is a typo, not a request for one.
+        raise ConfigError(f"workers must be an integer >= 1 (or None: all cores), got {workers!r}")
     valid_pen_mm = VALID_PEN_MM if valid_pen_mm is None else float(valid_pen_mm)
     engine_settings = dict(engine_settings or {})
     if "mujoco" in engines:
@@ -254,7 +327,7 @@ def evaluate(
     index = data["object_index"].detach().cpu().numpy().astype(np.int64)
     objects = [dict(o) for o in data["objects"]]
     n = len(states)
-    workers = default_workers() if workers is None else max(1, int(workers))
+    workers = default_workers() if workers is None else int(workers)
     workers = min(workers, max(1, n))
     # Small chunks keep the bar moving and the load balanced (the last chunk is all
     # that one worker may run alone at the end); a worker keeps every object it has
@@ -381,14 +454,12 @@ def iter_rows(metrics: dict) -> Iterable[str]:
 
 
 def write_json(metrics: dict, path: str | os.PathLike[str]) -> Path:
-    """Write metrics as JSON atomically."""
+    """Write metrics as JSON atomically (a temp file, removed if the write fails, then a rename)."""
     import json
-    import tempfile
+
+    from effgrasp.atomic import atomic_write_bytes
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(metrics, f, indent=2, allow_nan=False)
-    os.replace(tmp, path)
+    # Serialise first: a metrics dict that cannot be written leaves nothing behind.
+    atomic_write_bytes(path, json.dumps(metrics, indent=2, allow_nan=False).encode())
     return path

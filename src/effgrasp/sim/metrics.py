@@ -86,8 +86,11 @@ def aggregate(
 
     Returns:
         {"suc6", "suc1" (percent), "pen_mm", "div" (rad), "div_objects", "n", "errors",
-        "objects": [per-object rows with the same keys plus "name", "index" and "repair"
-        (the mesh repair report: status closed/merged/remeshed, steps, hausdorff_mm, ...)]}.
+        "objects": [per-object rows with the same keys plus "name", "index", "repair"
+        (the mesh repair report: status closed/merged/remeshed, steps, hausdorff_mm, ...)
+        and "load_error" (why the object could not be loaded, from the rows'
+        "object_error"; None if it loaded)], "failed_objects": [{"name", "index",
+        "mesh_path", "n", "error"} of each object with a load_error]}.
     """
     q = np.asarray(states, dtype=np.float64)[:, 9:]
     idx = np.asarray(object_index)
@@ -102,6 +105,13 @@ def aggregate(
         row.update(_summary([rows[i] for i in sel], q[sel], idx[sel], valid_pen_mm))
         # How the object's mesh was made watertight (None when it failed to load).
         row["repair"] = next((rows[i]["object_repair"] for i in sel if rows[i].get("object_repair")), None)
+        # Why the object could not be loaded (then every one of its grasps failed), else None.
+        row["load_error"] = next((rows[i]["object_error"] for i in sel if rows[i].get("object_error")), None)
         per_object.append(row)
     out["objects"] = per_object
+    out["failed_objects"] = [
+        {"name": row["name"], "index": row["index"], "mesh_path": objects[row["index"]].get("mesh_path"),
+         "n": row["n"], "error": row["load_error"]}
+        for row in per_object if row["load_error"] is not None
+    ]
     return out
