@@ -61,12 +61,14 @@ def shared_results(trainer: L.Trainer) -> EvalResults:
 def due(trainer: L.Trainer, every_n_epochs: int) -> bool:
     """Whether an every-N-epochs evaluation runs at the end of this validation.
 
-    Runs on epochs N, 2N, ... (1-based) and on the last epoch, never in the sanity check.
+    Runs on epochs N, 2N, ... (1-based) and on the last epoch, whether `max_epochs` or
+    `max_steps` ends the run; never in the sanity check.
     """
     if trainer.sanity_checking or every_n_epochs <= 0:
         return False
     epoch = trainer.current_epoch + 1
     last = trainer.max_epochs is not None and trainer.max_epochs > 0 and epoch >= trainer.max_epochs
+    last = last or (trainer.max_steps is not None and trainer.max_steps > 0 and trainer.global_step >= trainer.max_steps)
     return epoch % every_n_epochs == 0 or last
 
 

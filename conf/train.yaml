@@ -2,7 +2,7 @@
 #   effgrasp-train experiment=quickstart
 #   effgrasp-train data=multidex data.root=/path/to/MultiDex_UR trainer=gpu
 #   effgrasp-train ckpt_path=last                     # resume the newest run of this task
-#   effgrasp-train -m model=eff_fm,ddpm               # a sweep (Hydra multirun)
+#   effgrasp-train -m experiment=synthetic_small,ddpm_baseline   # a sweep (Hydra multirun)
 defaults:
   - _self_
   - paths: default

@@ -104,7 +104,7 @@ def test_sample_sweep_ends_with_a_summary_table(tmp_path, trained) -> None:
     make_shape("box", 0).export(mesh)
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     proc = subprocess.run([str(BIN / "effgrasp-sample"), "-m", "guidance.scale=0,30", f"ckpt_path={trained['last_checkpoint']}",
-                           f"object={mesh}", "n=2", "nfe=3", "guidance.num_proposals=4", f"paths.log_dir={tmp_path}/logs"],
+                           f"object={mesh}", "n=2", "nfe=3", "guidance.num_proposals=4"],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     tables = list((tmp_path / "logs" / "sample" / "multiruns").glob("*/summary.md"))

@@ -9,7 +9,7 @@ from omegaconf import OmegaConf
 
 from ..errors import ConfigError
 
-__all__ = ["CONF_DIR", "conf_dir", "register_resolvers", "find_last_checkpoint"]
+__all__ = ["CONF_DIR", "conf_dir", "find_last_checkpoint", "register_resolvers", "run_identity"]
 
 
 def conf_dir() -> Path:
@@ -29,23 +29,68 @@ def _state_dim(rotation: str) -> int:
     return 33 if rotation == "state" else 27
 
 
+def _launch_dir() -> str:
+    """The directory effgrasp-* was started in.
+
+    Hydra's `${hydra:runtime.cwd}` says the same, but only once a job runs: a multirun
+    resolves `hydra.sweep.dir` before that, where the interpolation fails.
+    """
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():  # a job with hydra.job.chdir=true has moved since
+        return str(HydraConfig.get().runtime.cwd)
+    return os.getcwd()
+
+
 def register_resolvers() -> None:
-    """`${state_dim:${data.rotation}}` -> 33 or 27 (idempotent)."""
+    """`${state_dim:${data.rotation}}` -> 33 or 27, `${launch_dir:}` -> where the command
+    was started (idempotent)."""
     if not OmegaConf.has_resolver("state_dim"):
         OmegaConf.register_new_resolver("state_dim", _state_dim)
+    if not OmegaConf.has_resolver("launch_dir"):
+        OmegaConf.register_new_resolver("launch_dir", _launch_dir)
 
 
 register_resolvers()
 
 
-def find_last_checkpoint(log_dir: str | Path, task_name: str) -> Path:
+#: Overrides that do not tell runs apart when `ckpt_path=last` looks for a sweep job's
+#: own run: where to write and how long to train (raised to train further).
+_RESUME_NEUTRAL = ("ckpt_path", "hydra.", "hydra/", "paths.", "trainer.max_epochs", "trainer.max_steps")
+
+
+def run_identity(overrides: list[str]) -> tuple[str, ...]:
+    """The overrides of a run that say which run it is (sorted), for matching a sweep job
+    to its earlier run; `+key=v` and `key=v` count alike."""
+    kept = (o.lstrip("+~") for o in overrides)
+    return tuple(sorted(o for o in kept if not o.startswith(_RESUME_NEUTRAL)))
+
+
+def find_last_checkpoint(log_dir: str | Path, task_name: str, overrides: list[str] | None = None) -> Path:
     """The newest `last.ckpt` under `log_dir/task_name` (runs and multiruns).
+
+    Args:
+        log_dir, task_name: where the task's runs are.
+        overrides: a sweep job's command-line overrides. Then only runs made with the same
+            overrides (`run_identity`: paths, `ckpt_path` and the trainer's max epochs or
+            steps aside) count, so each job resumes its own run, not the newest of another.
 
     Raises:
         FileNotFoundError: none exists (the message says where it looked).
     """
     base = Path(log_dir) / task_name
     found = sorted(base.glob("**/last.ckpt"), key=lambda p: p.stat().st_mtime)
+    if overrides is not None:
+        want = run_identity(overrides)
+
+        def same_run(ckpt: Path) -> bool:
+            saved = ckpt.parent.parent / ".hydra" / "overrides.yaml"  # <run>/checkpoints/last.ckpt
+            return saved.is_file() and run_identity([str(o) for o in OmegaConf.load(saved)]) == want
+
+        found = [p for p in found if same_run(p)]
+        if not found:
+            raise FileNotFoundError(f"ckpt_path=last: no last.ckpt under {base} from a run with this job's "
+                                    f"overrides ({' '.join(want) or 'none'}); give a path for this job")
     if not found:
         raise FileNotFoundError(f"ckpt_path=last: no last.ckpt under {base}; train first or give a path")
     return found[-1]

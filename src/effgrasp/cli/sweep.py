@@ -13,15 +13,42 @@ from __future__ import annotations
 import csv
 import io
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["SweepSummary", "collect_rows", "write_tables"]
+__all__ = ["FAILURE_FILE", "SweepSummary", "collect_rows", "end_job", "in_multirun", "write_tables"]
 
 SUMMARY_FILES = ("train_summary.json", "grasps.json", "summary.json")
+#: What a sweep job that stopped on a user error leaves in its directory: {"error": message}.
+FAILURE_FILE = "failed.json"
+
+
+def in_multirun() -> bool:
+    """Whether this process runs a job of a Hydra multirun (`-m`)."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def end_job(prog: str, exc: BaseException, job_dir: str | Path) -> None:
+    """End a job on a user error (bad settings or data): one line on stderr, exit 2.
+
+    In a sweep the other jobs still run: the error is printed, recorded in the job's
+    `FAILURE_FILE` for the summary table, and the sweep ends with status 2 once every
+    job has run (`SweepSummary`).
+    """
+    from ..atomic import atomic_write_json
+    from .errors import fail, one_line, report
+
+    if not in_multirun():
+        fail(prog, exc)
+    report(prog, exc)
+    atomic_write_json(Path(job_dir) / FAILURE_FILE, {"error": one_line(exc)})
 
 
 def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
@@ -47,7 +74,9 @@ def collect_rows(sweep_dir: Path) -> list[dict[str, Any]]:
                 key, _, value = str(item).partition("=")
                 row[key.lstrip("+~")] = value
         summary = next((job / f for f in SUMMARY_FILES if (job / f).is_file()), None)
-        if summary is None:
+        if (job / FAILURE_FILE).is_file():
+            row["status"] = "failed: " + json.loads((job / FAILURE_FILE).read_text())["error"]
+        elif summary is None:
             row["status"] = "no summary (failed?)"
         else:
             data = json.loads(summary.read_text())
@@ -86,7 +115,8 @@ def write_tables(rows: list[dict[str, Any]], sweep_dir: Path) -> str:
 
 
 class SweepSummary(Callback):
-    """Hydra callback: `on_multirun_end` writes the cross-job tables."""
+    """Hydra callback: `on_multirun_end` writes the cross-job tables, and ends the sweep
+    with exit status 2 if a job stopped on a user error (`end_job`)."""
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
@@ -95,4 +125,9 @@ class SweepSummary(Callback):
         rows = collect_rows(sweep_dir)
         if rows:
             md = write_tables(rows, sweep_dir)
-            print(f"\n== sweep summary ({len(rows)} jobs): {sweep_dir / 'summary.csv'}\n{md}")
+            print(f"\n== sweep summary ({len(rows)} jobs): {sweep_dir / 'summary.md'}\n{md}")
+        failed = [r["job"] for r in rows if str(r["status"]).startswith("failed")]
+        if failed:
+            print(f"{len(failed)} of {len(rows)} jobs failed (jobs {', '.join(map(str, failed))}); "
+                  f"their errors are above and in the table", file=sys.stderr, flush=True)
+            raise SystemExit(2)

@@ -3,7 +3,7 @@
     effgrasp-train experiment=quickstart
     effgrasp-train data=multidex data.root=/data/MultiDex_UR trainer=gpu
     effgrasp-train ckpt_path=last            # resume the newest run of this task
-    effgrasp-train -m model=eff_fm,ddpm      # sweep; add hydra/launcher=parallel for joblib
+    effgrasp-train -m experiment=synthetic_small,ddpm_baseline   # sweep; hydra/launcher=parallel for joblib
 
 Problems found before training (missing data, unreadable or incompatible checkpoint,
 bad option) end the run with one line on stderr and exit status 2.
@@ -21,7 +21,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from .config import CONF_DIR, find_last_checkpoint, register_resolvers
-from .errors import USER_ERRORS, UserError, fail, unwrap_instantiation_error
+from .errors import USER_ERRORS, UserError, unwrap_instantiation_error
+from .sweep import end_job, in_multirun
 
 __all__ = ["main", "train", "resolve_checkpoint"]
 
@@ -40,7 +41,8 @@ def resolve_checkpoint(cfg: DictConfig, model) -> str | None:
         return None
     if ckpt == "last":
         try:
-            ckpt = find_last_checkpoint(cfg.paths.log_dir, cfg.task_name)
+            # A sweep job resumes the run made with its own overrides, not the newest of all.
+            ckpt = find_last_checkpoint(cfg.paths.log_dir, cfg.task_name, _job_overrides() if in_multirun() else None)
         except FileNotFoundError as exc:
             raise UserError(str(exc)) from exc
     path = Path(str(ckpt)).expanduser()
@@ -60,7 +62,39 @@ def resolve_checkpoint(cfg: DictConfig, model) -> str | None:
     if meta.get("net_config") != model.net_config:
         raise UserError(f"ckpt_path={path} was trained with another network config than model.net "
                         f"(e.g. a different preset or data.rotation); use the config it was trained with")
+    _check_left_to_train(cfg, path, data)
     return str(path)
+
+
+def _check_left_to_train(cfg: DictConfig, path: Path, data: dict) -> None:
+    """Refuse to resume a run that the trainer's limits say is already finished.
+
+    Lightning would raise deep in `fit` (a checkpoint past `max_epochs`) or train nothing
+    and write no checkpoint (one at `max_epochs`), so say which limit to raise instead.
+    """
+    trainer = cfg.get("trainer") or {}
+    # A checkpoint written at the end of an epoch (every one of ours) was saved before
+    # Lightning counted that epoch as completed: its last batch tells.
+    try:
+        fit = data["loops"]["fit_loop"]
+        epochs = int(fit["epoch_progress"]["current"]["completed"]) + int(
+            bool(fit["epoch_loop.batch_progress"]["is_last_batch"]))
+    except (KeyError, TypeError):
+        epochs = int(data.get("epoch", -1)) + 1
+    steps = int(data.get("global_step", 0))
+    max_epochs, max_steps = trainer.get("max_epochs"), trainer.get("max_steps")
+    if max_epochs is not None and 0 < int(max_epochs) <= epochs:
+        raise UserError(f"ckpt_path={path} has finished {epochs} epochs and trainer.max_epochs={max_epochs}: "
+                        f"nothing left to train; raise trainer.max_epochs to train further")
+    if max_steps is not None and 0 < int(max_steps) <= steps:
+        raise UserError(f"ckpt_path={path} has finished {steps} steps and trainer.max_steps={max_steps}: "
+                        f"nothing left to train; raise trainer.max_steps to train further")
+
+
+def _job_overrides() -> list[str]:
+    from hydra.core.hydra_config import HydraConfig
+
+    return list(HydraConfig.get().overrides.task)
 
 
 def initialise_from(cfg: DictConfig, model) -> str | None:
@@ -85,6 +119,16 @@ def initialise_from(cfg: DictConfig, model) -> str | None:
     if missing:
         raise UserError(f"init_from={path}: the checkpoint lacks {len(missing)} network tensors (e.g. {missing[0]})")
     return str(path)
+
+
+def _check_guidance(cfg: DictConfig, model) -> None:
+    """Refuse, before training, a guidance the model's evaluation sampler cannot use: a
+    DDPM follows gradients (DGA), it has no velocity for the energy field to steer."""
+    sampling = (cfg.get("callbacks") or {}).get("guided_sampling")
+    target = str(((sampling or {}).get("guidance") or {}).get("_target_", ""))
+    if getattr(model, "kind", None) == "ddpm" and target.endswith("EnergyFieldGuidance"):
+        raise UserError("model=ddpm samples with guidance=gradient (DGA's) or guidance=none, not the energy-field "
+                        "guidance of the flow model; add guidance=gradient (as experiment=ddpm_baseline does)")
 
 
 def _callbacks(cfg: DictConfig) -> list:
@@ -112,6 +156,7 @@ def train(cfg: DictConfig) -> dict:
         datamodule = hydra.utils.instantiate(cfg.data)
         datamodule.check_files()
         model = hydra.utils.instantiate(cfg.model)
+        _check_guidance(cfg, model)
         ckpt_path = resolve_checkpoint(cfg, model)
         init_path = None if ckpt_path else initialise_from(cfg, model)
         callbacks, loggers = _callbacks(cfg), _loggers(cfg)
@@ -189,7 +234,8 @@ def _hydra_main(cfg: DictConfig) -> float | None:
     try:
         summary = train(cfg)
     except USER_ERRORS as exc:
-        fail("effgrasp-train", exc)
+        end_job("effgrasp-train", exc, cfg.paths.output_dir)
+        return None
     metric = cfg.get("optimized_metric")
     return summary["metrics"].get(metric) if metric else None
 

@@ -1,0 +1,128 @@
+"""effgrasp-train's run bookkeeping: sweeps that go on past a failed job, `ckpt_path=last`
+per sweep job, finished runs, checkpoints on evaluation metrics, the last evaluation."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import hydra
+import lightning as L
+import pytest
+import torch
+from lightning.pytorch.demos.boring_classes import BoringModel
+from omegaconf import OmegaConf
+from test_config import _compose
+
+from callbacks import ModelCheckpoint
+from callbacks.common import due
+from effgrasp.cli.config import find_last_checkpoint, run_identity
+from effgrasp.cli.errors import UserError
+from effgrasp.cli.sweep import FAILURE_FILE, collect_rows
+from effgrasp.cli.train import _check_guidance, _check_left_to_train
+
+BIN = Path(sys.executable).parent
+
+
+def test_train_sweep_runs_every_job_and_ends_with_status_2_if_one_failed(tmp_path) -> None:
+    # No paths.log_dir: the sweep dir must resolve from where the command started.
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.run([str(BIN / "effgrasp-train"), "-m", "data=dexgrab,synthetic", "debug=fdr",
+                           "data.batch_size=4", "data.num_points=128"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "1 of 2 jobs failed (jobs 0)" in proc.stderr
+    (sweep,) = (tmp_path / "logs" / "debug" / "multiruns").iterdir()
+    rows = {r["job"]: r for r in collect_rows(sweep)}
+    assert rows[0]["status"].startswith("failed: dexgrab: data root") and rows[1]["status"] == "ok"
+    assert (sweep / "0" / FAILURE_FILE).is_file() and (sweep / "1" / "train_summary.json").is_file()
+    assert "failed: dexgrab" in (sweep / "summary.md").read_text()
+
+
+def _run(root: Path, name: str, overrides: list[str], mtime: float) -> Path:
+    (root / name / ".hydra").mkdir(parents=True)
+    (root / name / ".hydra" / "overrides.yaml").write_text(OmegaConf.to_yaml(overrides))
+    ckpt = root / name / "checkpoints" / "last.ckpt"
+    ckpt.parent.mkdir()
+    ckpt.write_bytes(b"")
+    os.utime(ckpt, (mtime, mtime))
+    return ckpt
+
+
+def test_last_checkpoint_of_a_sweep_job_is_its_own_run(tmp_path) -> None:
+    task = tmp_path / "logs" / "t" / "multiruns"
+    seed0 = _run(task / "a", "0", ["seed=0", "ckpt_path=last"], 100)
+    seed1 = _run(task / "a", "1", ["seed=1", "+trainer.max_steps=5"], 200)
+    _run(task / "b", "0", ["seed=1", "model=ddpm"], 300)  # newest, but another job
+    # Where the run wrote and how long it trained do not tell runs apart.
+    assert run_identity(["seed=1", "paths.log_dir=/x", "trainer.max_epochs=9", "ckpt_path=last"]) == ("seed=1",)
+    assert find_last_checkpoint(tmp_path / "logs", "t", ["seed=0", "trainer.max_epochs=4"]) == seed0
+    assert find_last_checkpoint(tmp_path / "logs", "t", ["ckpt_path=last", "seed=1"]) == seed1
+    assert find_last_checkpoint(tmp_path / "logs", "t").parent.parent.name == "0"  # no sweep: the newest
+    with pytest.raises(FileNotFoundError, match="from a run with this job's overrides \\(seed=2\\)"):
+        find_last_checkpoint(tmp_path / "logs", "t", ["seed=2"])
+
+
+def _checkpoint(completed: int, last_batch: bool, steps: int) -> dict:
+    fit = {"epoch_progress": {"current": {"completed": completed}},
+           "epoch_loop.batch_progress": {"is_last_batch": last_batch}}
+    return {"loops": {"fit_loop": fit}, "epoch": completed, "global_step": steps}
+
+
+def test_resuming_a_finished_run_is_refused_with_the_limit_to_raise(tmp_path) -> None:
+    path = tmp_path / "last.ckpt"
+    # Saved at the end of the 4th epoch (Lightning counts it completed only after saving).
+    end_of_4 = _checkpoint(3, True, 80)
+    for limits in ({"max_epochs": 4}, {"max_epochs": 2}):
+        with pytest.raises(UserError, match="finished 4 epochs and trainer.max_epochs=.*raise trainer.max_epochs"):
+            _check_left_to_train(OmegaConf.create({"trainer": limits}), path, end_of_4)
+    with pytest.raises(UserError, match="finished 80 steps and trainer.max_steps=80"):
+        _check_left_to_train(OmegaConf.create({"trainer": {"max_epochs": 9, "max_steps": 80}}), path, end_of_4)
+    _check_left_to_train(OmegaConf.create({"trainer": {"max_epochs": 5, "max_steps": -1}}), path, end_of_4)
+    # Saved within the 4th epoch: it still has batches to run at max_epochs=4.
+    _check_left_to_train(OmegaConf.create({"trainer": {"max_epochs": 4}}), path, _checkpoint(3, False, 70))
+
+
+def test_ddpm_with_the_energy_field_guidance_is_refused_before_training(tmp_path) -> None:
+    cfg = _compose("train", ["model=ddpm"], tmp_path)
+    model = hydra.utils.instantiate(cfg.model)
+    with pytest.raises(UserError, match="model=ddpm samples with guidance=gradient"):
+        _check_guidance(cfg, model)
+    _check_guidance(_compose("train", ["model=ddpm", "guidance=gradient"], tmp_path), model)
+    _check_guidance(_compose("train", ["model=ddpm", "callbacks=none"], tmp_path), model)  # nothing samples
+    _check_guidance(cfg, hydra.utils.instantiate(_compose("train", [], tmp_path).model))  # flow: fine
+
+
+class _EveryOtherEpoch(L.Callback):
+    """Logs `val/x` on odd epochs only, as the simulation callback logs `val/suc6`."""
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if trainer.current_epoch % 2 == 1:
+            pl_module.log("val/x", float(trainer.current_epoch))
+
+
+def test_checkpoint_on_an_evaluation_metric_keeps_training_between_evaluations(tmp_path) -> None:
+    ckpt = ModelCheckpoint(dirpath=tmp_path, monitor="val/x", mode="max", save_last=True, save_top_k=1,
+                           filename="e{epoch}", auto_insert_metric_name=False)
+    trainer = L.Trainer(max_epochs=4, limit_train_batches=2, limit_val_batches=1, logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                        callbacks=[_EveryOtherEpoch(), ckpt], default_root_dir=tmp_path)
+    trainer.fit(BoringModel())
+    assert trainer.current_epoch == 4 and (tmp_path / "last.ckpt").is_file()
+    assert Path(ckpt.best_model_path).name == "e3.ckpt" and float(ckpt.best_model_score) == 3.0
+    assert torch.load(tmp_path / "last.ckpt", weights_only=False)["epoch"] == 3
+
+
+def test_the_last_evaluation_runs_when_max_steps_ends_the_run() -> None:
+    def trainer(epoch: int, step: int, max_epochs: int = 1000, max_steps: int = -1):
+        return SimpleNamespace(sanity_checking=False, current_epoch=epoch, global_step=step,
+                               max_epochs=max_epochs, max_steps=max_steps)
+
+    assert not due(trainer(1, 10), 5)
+    assert due(trainer(4, 50), 5)  # the 5th epoch
+    assert due(trainer(1, 10, max_steps=10), 5)  # max_steps reached: the last validation
+    assert not due(trainer(1, 10, max_steps=11), 5)
+    assert due(trainer(1, 10, max_epochs=2), 5)
