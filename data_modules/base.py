@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from effgrasp.errors import ConfigError
+from effgrasp.errors import ConfigError, InputError
 from effgrasp.hand.normalization import (
     DGA_JOINT_LOWER,
     DGA_JOINT_UPPER,
@@ -274,14 +274,14 @@ class GraspDataModule(L.LightningDataModule):
             raise ConfigError(f"data.grasps_per_cloud={grasps_per_cloud} needs data.rotation=state: with "
                               f"rotation={rotation!r} each grasp's cloud is rotated differently and cannot be shared")
         if rotation not in ROTATION_MODES:
-            raise ValueError(f"data.rotation must be one of {ROTATION_MODES}, got {rotation!r}")
+            raise ConfigError(f"data.rotation must be one of {ROTATION_MODES}, got {rotation!r}")
         bounds = bounds or self.default_bounds
         if bounds not in BOUNDS:
-            raise ValueError(f"data.bounds must be one of {BOUNDS}, got {bounds!r}")
+            raise ConfigError(f"data.bounds must be one of {BOUNDS}, got {bounds!r}")
         if val_split not in SPLITS:
-            raise ValueError(f"data.val_split must be one of {SPLITS}, got {val_split!r}")
+            raise ConfigError(f"data.val_split must be one of {SPLITS}, got {val_split!r}")
         if int(num_points) < 1 or int(batch_size) < 1:
-            raise ValueError(f"num_points and batch_size must be >= 1, got {num_points}, {batch_size}")
+            raise ConfigError(f"num_points and batch_size must be >= 1, got {num_points}, {batch_size}")
         self.root = Path(root).expanduser() if root is not None else None
         self.num_points = int(num_points)
         self.rotation = rotation
@@ -385,7 +385,7 @@ class GraspDataModule(L.LightningDataModule):
         splits = self.split_objects()
         missing_clouds = sorted(set(records.object_names) - set(clouds))
         if missing_clouds:
-            raise ValueError(f"{pcd_path}: no point cloud for objects {missing_clouds[:5]}"
+            raise InputError(f"{pcd_path}: no point cloud for objects {missing_clouds[:5]}"
                              f"{' ...' if len(missing_clouds) > 5 else ''} used by {records.source}")
         names = np.asarray(records.object_names)
         keep = np.ones(len(names), dtype=bool)
@@ -402,7 +402,7 @@ class GraspDataModule(L.LightningDataModule):
         self.object_index = {n: i for i, n in enumerate(object_names)}
         index_of = {k: np.nonzero(np.isin(names, v) & keep)[0] for k, v in self.splits.items()}
         if len(index_of["train"]) == 0:
-            raise ValueError(f"{records.source}: no grasp belongs to the train split "
+            raise InputError(f"{records.source}: no grasp belongs to the train split "
                              f"({len(self.splits['train'])} objects listed)")
         train_states = records.states[index_of["train"]]
         if self.rotation == "object":

@@ -14,6 +14,7 @@ from data_modules.dexgraspnet import DexGraspNetDataModule
 from data_modules.multidex import MultiDexDataModule
 from data_modules.realdex import RealDexDataModule
 from data_modules.unidexgrasp import UniDexGraspDataModule
+from effgrasp.errors import ConfigError, InputError
 from effgrasp.hand import matrix_to_rot6d, random_rotation_matrix, rot6d_to_matrix
 from effgrasp.io.dga import write_dga_grasps, write_object_pcds, write_split_json
 
@@ -242,12 +243,13 @@ def test_corrupted_grasp_names_index_and_field(tmp_path) -> None:
     data = torch.load(path, weights_only=False)
     data["metadata"][3]["joint_positions"] = torch.full((24,), float("nan"))
     torch.save(data, path)
-    with pytest.raises(ValueError, match=r"grasp 3: field 'joint_positions' contains NaN"):
+    # InputError: effgrasp-train reports it as one line with exit status 2, not a traceback.
+    with pytest.raises(InputError, match=r"grasp 3: field 'joint_positions' contains NaN"):
         DexGraspNetDataModule(root=tmp_path).setup()
     data["metadata"][3]["joint_positions"] = torch.zeros(24)
     data["metadata"][5]["rotations"] = torch.zeros(3, 4)
     torch.save(data, path)
-    with pytest.raises(ValueError, match=r"grasp 5: field 'rotations' has shape \(3, 4\)"):
+    with pytest.raises(InputError, match=r"grasp 5: field 'rotations' has shape \(3, 4\)"):
         DexGraspNetDataModule(root=tmp_path).setup()
 
 
@@ -255,12 +257,12 @@ def test_bad_point_cloud_file(tmp_path) -> None:
     write_fixture(UniDexGraspDataModule, tmp_path)
     with open(tmp_path / "object_pcds_nors.pkl", "wb") as handle:
         pickle.dump({"obj_a": np.zeros((10, 4))}, handle)
-    with pytest.raises(ValueError, match=r"obj_a.*\(N, 6\)"):
+    with pytest.raises(InputError, match=r"obj_a.*\(N, 6\)"):
         UniDexGraspDataModule(root=tmp_path).setup()
 
 
 def test_bad_options_raise() -> None:
-    with pytest.raises(ValueError, match="rotation"):
+    with pytest.raises(ConfigError, match="rotation"):
         DexGraspNetDataModule(root=".", rotation="quaternion")
-    with pytest.raises(ValueError, match="bounds"):
+    with pytest.raises(ConfigError, match="bounds"):
         DexGraspNetDataModule(root=".", bounds="minmax")

@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..errors import InputError
+
 from ..atomic import atomic_write_bytes
 from ..hand.rotation import matrix_to_rot6d, rot6d_to_matrix
 
@@ -79,11 +81,11 @@ def _as_array(value, path: Path, index: int, name: str, shape: tuple[int, ...] |
     try:
         arr = np.asarray(value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: grasp {index}: field '{name}' is not numeric ({exc})") from exc
+        raise InputError(f"{path}: grasp {index}: field '{name}' is not numeric ({exc})") from exc
     if shape is not None and arr.shape != shape:
-        raise ValueError(f"{path}: grasp {index}: field '{name}' has shape {arr.shape}, expected {shape}")
+        raise InputError(f"{path}: grasp {index}: field '{name}' has shape {arr.shape}, expected {shape}")
     if not np.isfinite(arr).all():
-        raise ValueError(f"{path}: grasp {index}: field '{name}' contains NaN or inf")
+        raise InputError(f"{path}: grasp {index}: field '{name}' contains NaN or inf")
     return arr
 
 
@@ -111,10 +113,10 @@ def read_dga_grasps(path: str | Path, layout: str = "dict", n_joints: int = 24) 
     try:
         data = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # pickle/zip errors come in many types
-        raise ValueError(f"{path}: not a readable torch file ({exc})") from exc
+        raise InputError(f"{path}: not a readable torch file ({exc})") from exc
     if not isinstance(data, dict) or "metadata" not in data:
         keys = sorted(data) if isinstance(data, dict) else type(data).__name__
-        raise ValueError(f"{path}: expected a dict with keys 'info' and 'metadata', got {keys}")
+        raise InputError(f"{path}: expected a dict with keys 'info' and 'metadata', got {keys}")
     metadata = data["metadata"]
     n = len(metadata)
     states = np.zeros((n, 9 + n_joints), dtype=np.float64)
@@ -123,10 +125,10 @@ def read_dga_grasps(path: str | Path, layout: str = "dict", n_joints: int = 24) 
     for i, entry in enumerate(metadata):
         if layout == "dict":
             if not isinstance(entry, dict):
-                raise ValueError(f"{path}: grasp {i}: expected a dict entry, got {type(entry).__name__}")
+                raise InputError(f"{path}: grasp {i}: expected a dict entry, got {type(entry).__name__}")
             for key in ("rotations", "joint_positions", "translations", "object_name"):
                 if key not in entry:
-                    raise ValueError(f"{path}: grasp {i}: missing field '{key}' (has {sorted(entry)})")
+                    raise InputError(f"{path}: grasp {i}: missing field '{key}' (has {sorted(entry)})")
             rot = _as_array(entry["rotations"], path, i, "rotations", (3, 3))
             trans = _as_array(entry["translations"], path, i, "translations", (3,))
             joints = _as_array(entry["joint_positions"], path, i, "joint_positions", (n_joints,))
@@ -135,14 +137,14 @@ def read_dga_grasps(path: str | Path, layout: str = "dict", n_joints: int = 24) 
             names.append(str(entry["object_name"]))
         else:
             if not isinstance(entry, (tuple, list)) or len(entry) < 3:
-                raise ValueError(f"{path}: grasp {i}: expected a tuple (qpos, object_rot_mat, object_name, ...)")
+                raise InputError(f"{path}: grasp {i}: expected a tuple (qpos, object_rot_mat, object_name, ...)")
             qpos = _as_array(entry[0], path, i, "qpos", (9 + n_joints,))
             obj_rot = _as_array(entry[1], path, i, "object_rot_mat", (3, 3))
             hand_rot, hand_t, joints = obj_rot.T, obj_rot.T @ qpos[:3], qpos[9:]
             names.append(str(entry[2]))
         if abs(np.linalg.det(hand_rot) - 1.0) > 1e-3:
             field_name = "rotations" if layout == "dict" else "object_rot_mat"
-            raise ValueError(f"{path}: grasp {i}: field '{field_name}' is not a rotation matrix "
+            raise InputError(f"{path}: grasp {i}: field '{field_name}' is not a rotation matrix "
                              f"(det {np.linalg.det(hand_rot):.4f})")
         rots[i] = hand_rot
         states[i, :3] = hand_t
@@ -206,17 +208,17 @@ def read_split_json(path: str | Path) -> dict[str, list[str]]:
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from exc
+        raise InputError(f"{path}: not valid JSON ({exc})") from exc
     out = {}
     for key in ("train", "test", "val", "all"):
         value = data.get(f"_{key}_split")
         if value is None:
             if key in ("train", "test"):
-                raise ValueError(f"{path}: missing '_{key}_split' (expected lists '_train_split', '_test_split', "
+                raise InputError(f"{path}: missing '_{key}_split' (expected lists '_train_split', '_test_split', "
                                  f"'_all_split')")
             continue
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-            raise ValueError(f"{path}: '_{key}_split' must be a list of object names")
+            raise InputError(f"{path}: '_{key}_split' must be a list of object names")
         out[key] = value
     out.setdefault("all", sorted(set(out["train"]) | set(out["test"]) | set(out.get("val", []))))
     return out
@@ -244,16 +246,16 @@ def read_object_pcds(path: str | Path) -> dict[str, np.ndarray]:
         with path.open("rb") as handle:
             data = pickle.load(handle)
     except Exception as exc:
-        raise ValueError(f"{path}: not a readable pickle ({exc})") from exc
+        raise InputError(f"{path}: not a readable pickle ({exc})") from exc
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a dict name -> (N, 6) array, got {type(data).__name__}")
+        raise InputError(f"{path}: expected a dict name -> (N, 6) array, got {type(data).__name__}")
     out = {}
     for name, cloud in data.items():
         arr = np.asarray(cloud, dtype=np.float32)
         if arr.ndim != 2 or arr.shape[1] not in (3, 6) or arr.shape[0] == 0:
-            raise ValueError(f"{path}: object '{name}': expected an (N, 6) xyz+normal array, got {arr.shape}")
+            raise InputError(f"{path}: object '{name}': expected an (N, 6) xyz+normal array, got {arr.shape}")
         if not np.isfinite(arr).all():
-            raise ValueError(f"{path}: object '{name}': point cloud contains NaN or inf")
+            raise InputError(f"{path}: object '{name}': point cloud contains NaN or inf")
         out[str(name)] = arr
     return out
 
