@@ -155,3 +155,48 @@ def test_real_objects_are_hand_sized_and_sample_from_an_objects_file(tmp_path) -
 
     with pytest.raises(USER_ERRORS, match=r"entry 0 needs 'name' and 'mesh_path'"):
         sample(runner._compose([f"objects_file={bad}", "n=2", "nfe=2", "guidance=none", f"out={tmp_path / 'h.pt'}"]))
+
+
+def _table(results, study: str, **options) -> None:
+    results.mkdir(parents=True, exist_ok=True)
+    record = {"options": {**StudyOptions().settings(), **options}}
+    (results / f"{study}_cells.json").write_text(json.dumps([record]))
+
+
+def test_a_run_of_other_settings_does_not_replace_a_results_table(tmp_path, capsys) -> None:
+    from effgrasp.cli.study import main
+
+    results = tmp_path / "results"
+    _table(results, "main", objects=30, grasps=16)
+    before = (results / "main_cells.json").read_text()
+    with pytest.raises(SystemExit) as info:
+        main(["main", "--objects", "1", "--grasps", "2", "--results", str(results), "--logs", str(tmp_path / "logs")])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "main table of other settings (objects=30, grasps=16; this run: objects=1, grasps=2)" in err
+    assert "--replace-results" in err and (results / "main_cells.json").read_text() == before
+    # The same settings (a resumed or extended run) and a dry run are let through.
+    from effgrasp.cli.study import _check_results_folder
+
+    _check_results_folder("main", StudyOptions(objects=30, grasps=16), results, replace=False)
+    assert main(["main", "--objects", "1", "--results", str(results), "--logs", str(tmp_path / "logs"),
+                 "--dry-run"]) == 0
+
+
+def test_only_a_results_folder_feeds_the_results_page_beside_it(tmp_path, monkeypatch) -> None:
+    from effgrasp.cli import study as cli
+    from effgrasp.study import report
+
+    page = tmp_path / "RESULTS.md"
+    page.write_text("# Results\n")
+
+    def fake_reports(results):
+        results.mkdir(parents=True, exist_ok=True)
+        (results / "main.md").write_text("# Study `main`\n")
+        return [results / "main.md"]
+
+    monkeypatch.setattr(report, "write_reports", fake_reports)
+    cli._report(tmp_path / "smoke")  # a side folder beside RESULTS.md
+    assert page.read_text() == "# Results\n"
+    cli._report(tmp_path / "results")
+    assert "Study `main`" in page.read_text()

@@ -17,7 +17,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .errors import USER_ERRORS, OneLineArgumentParser, fail
+from .errors import USER_ERRORS, OneLineArgumentParser, UserError, fail
 
 __all__ = ["main"]
 
@@ -31,17 +31,20 @@ def _parser() -> OneLineArgumentParser:
     p.add_argument("--objects", type=int, default=d.objects, help=f"objects of the split (default {d.objects})")
     p.add_argument("--grasps", type=int, default=d.grasps, help=f"grasps per object (default {d.grasps})")
     p.add_argument("--nfe", type=int, default=d.nfe, help=f"steps where a cell does not set them (default {d.nfe})")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--split", default=d.split)
-    p.add_argument("--engine", default=d.engine, choices=["pybullet", "mujoco", "both"])
+    p.add_argument("--seed", type=int, default=d.seed, help=f"sampling seed (default {d.seed})")
+    p.add_argument("--split", default=d.split, help=f"synthetic split whose objects are sampled (default {d.split})")
+    p.add_argument("--engine", default=d.engine, choices=["pybullet", "mujoco", "both"],
+                   help=f"simulator(s) of the verdicts (default {d.engine})")
     p.add_argument("--workers", type=int, default=None, help="simulation processes (default: all cores)")
-    p.add_argument("--flow-ckpt", default=d.flow_ckpt)
-    p.add_argument("--ddpm-ckpt", default=d.ddpm_ckpt)
+    p.add_argument("--flow-ckpt", default=d.flow_ckpt, help=f"flow-matching checkpoint (default {d.flow_ckpt})")
+    p.add_argument("--ddpm-ckpt", default=d.ddpm_ckpt, help=f"DDPM checkpoint (default {d.ddpm_ckpt})")
     p.add_argument("--heldout-ckpt", default=d.heldout_ckpt,
                    help="flow model trained without the held-out families (experiment=synthetic_small_heldout)")
     p.add_argument("--only", default=None, help="comma-separated cell names to run")
     p.add_argument("--logs", default="logs/studies", help="where the cells' files go (default logs/studies)")
     p.add_argument("--results", default="docs/results", help="tables and figures (default docs/results)")
+    p.add_argument("--replace-results", action="store_true",
+                   help="let a run replace a --results table made with other settings (refused by default)")
     p.add_argument("--dry-run", action="store_true", help="print the cells that would run")
     return p
 
@@ -54,12 +57,44 @@ def _report(results: Path) -> None:
         print(path)
     pages = [p for p in written if p.suffix == ".md"]
     gather = results.parent / "RESULTS.md"
-    # Only a results folder beside an existing RESULTS.md (docs/results by default) feeds
-    # it: a side folder (--results docs/results/check) must not create a stray RESULTS.md.
-    if pages and gather.is_file():
+    # Only a `results` folder beside an existing RESULTS.md (docs/results by default)
+    # feeds it: a side folder (--results docs/results/check, or docs/smoke beside
+    # docs/RESULTS.md) must neither create a stray RESULTS.md nor rewrite the real one.
+    if pages and gather.is_file() and results.name == "results":
         print(update_results_md(gather, pages))
     elif pages:
         print(f"[effgrasp-study] {gather} does not exist: tables written under {results} only")
+
+
+#: The settings that make a study's table; a table of other settings is another table.
+_TABLE_SETTINGS = ("split", "objects", "grasps", "nfe", "seed", "engine")
+
+
+def _check_results_folder(study: str, options, results: Path, replace: bool) -> None:
+    """Refuse, before any cell runs, to replace a results folder's table of `study` that
+    was made with other settings (a smoke run over the published docs/results tables).
+
+    Raises:
+        UserError: the folder's table has other settings and `replace` is off.
+    """
+    import dataclasses
+    import json
+
+    table = results / f"{study}_cells.json"
+    if replace or not table.is_file():
+        return
+    try:
+        recorded = json.loads(table.read_text())[0]["options"]
+    except (ValueError, LookupError, TypeError):
+        return  # not a table this tool wrote: run_study rewrites it as before
+    mine = dataclasses.asdict(options)
+    differ = [k for k in _TABLE_SETTINGS if k in recorded and recorded[k] != mine[k]]
+    if differ:
+        theirs = ", ".join(f"{k}={recorded[k]}" for k in differ)
+        ours = ", ".join(f"{k}={mine[k]}" for k in differ)
+        raise UserError(f"{table} is the {study} table of other settings ({theirs}; this run: {ours}); "
+                        f"pass --results DIR to write this run's table elsewhere, or --replace-results to "
+                        f"replace it")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
                                seed=args.seed, engine=args.engine, workers=args.workers, flow_ckpt=args.flow_ckpt,
                                ddpm_ckpt=args.ddpm_ckpt, heldout_ckpt=args.heldout_ckpt)
         only = [c.strip() for c in args.only.split(",")] if args.only else None
+        if not args.dry_run:
+            _check_results_folder(args.study, options, Path(args.results), args.replace_results)
         run_study(args.study, options, Path(args.logs), Path(args.results), only=only, dry_run=args.dry_run)
         if not args.dry_run:
             _report(Path(args.results))
