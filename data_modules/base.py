@@ -341,7 +341,11 @@ class GraspDataModule(L.LightningDataModule):
         """Raise `DatasetError` naming what is missing and where the dataset comes from."""
         hint = f" {self.source_hint}" if self.source_hint else ""
         expected = ", ".join(self.expected_relpaths())
-        if self.root is None or not self.root.is_dir():
+        env = f"EFFGRASP_{self.name.upper()}_ROOT"
+        if self.root is None:
+            raise DatasetError(f"{self.name}: no data root is set; expected a folder with {expected}. "
+                               f"Set data.root=/path/to/{self.name} (or the environment variable {env}).{hint}")
+        if not self.root.is_dir():
             raise DatasetError(f"{self.name}: data root {self.root} does not exist; expected a folder with "
                                f"{expected}. Set data.root=/path/to/{self.name}.{hint}")
         missing = [r for r in self.expected_relpaths() if not (self.root / r).exists()]

@@ -37,7 +37,7 @@ def test_train_sweep_runs_every_job_and_ends_with_status_2_if_one_failed(tmp_pat
     assert "1 of 2 jobs failed (jobs 0)" in proc.stderr
     (sweep,) = (tmp_path / "logs" / "debug" / "multiruns").iterdir()
     rows = {r["job"]: r for r in collect_rows(sweep)}
-    assert rows[0]["status"].startswith("failed: dexgrab: data root") and rows[1]["status"] == "ok"
+    assert rows[0]["status"].startswith("failed: dexgrab: no data root is set") and rows[1]["status"] == "ok"
     assert (sweep / "0" / FAILURE_FILE).is_file() and (sweep / "1" / "train_summary.json").is_file()
     assert "failed: dexgrab" in (sweep / "summary.md").read_text()
 

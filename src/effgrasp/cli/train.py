@@ -18,7 +18,7 @@ from pathlib import Path
 
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from .config import CONF_DIR, find_last_checkpoint, register_resolvers
 from .errors import USER_ERRORS, UserError, unwrap_instantiation_error
@@ -31,7 +31,8 @@ register_resolvers()
 
 def resolve_checkpoint(cfg: DictConfig, model) -> str | None:
     """`ckpt_path` as a checked path: "last" finds the newest; a path must be a
-    readable effgrasp checkpoint of this model's kind and network.
+    readable effgrasp checkpoint of this model's kind and network, with epochs or steps
+    left to train.
 
     Raises:
         UserError: with a one-line explanation.
@@ -49,21 +50,28 @@ def resolve_checkpoint(cfg: DictConfig, model) -> str | None:
     if not path.is_file():
         raise UserError(f"ckpt_path={path}: no such file (give a last.ckpt from logs/<task>/runs/.../checkpoints, "
                         f"or ckpt_path=last)")
+    data = _checked_checkpoint(path, model, "ckpt_path")
+    _check_left_to_train(cfg, path, data)
+    return str(path)
+
+
+def _checked_checkpoint(path: Path, model, option: str) -> dict:
+    """The checkpoint at `path`, loaded, if it is an effgrasp checkpoint of `model`'s kind
+    and network; else a UserError naming `option` (ckpt_path or init_from)."""
     try:
         data = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:
-        raise UserError(f"ckpt_path={path}: not a readable checkpoint ({exc.__class__.__name__})") from exc
+        raise UserError(f"{option}={path}: not a readable checkpoint ({exc.__class__.__name__})") from exc
     meta = data.get("effgrasp", {}) if isinstance(data, dict) else {}
     if not meta:
-        raise UserError(f"ckpt_path={path}: not an effgrasp checkpoint")
+        raise UserError(f"{option}={path}: not an effgrasp checkpoint")
     if meta.get("kind") != model.kind:
-        raise UserError(f"ckpt_path={path} holds a '{meta.get('kind')}' model but model={model.kind}; "
+        raise UserError(f"{option}={path} holds a '{meta.get('kind')}' model but model={model.kind}; "
                         f"use the matching model config (eff_fm for flow, ddpm for ddpm)")
     if meta.get("net_config") != model.net_config:
-        raise UserError(f"ckpt_path={path} was trained with another network config than model.net "
+        raise UserError(f"{option}={path} was trained with another network config than model.net "
                         f"(e.g. a different preset or data.rotation); use the config it was trained with")
-    _check_left_to_train(cfg, path, data)
-    return str(path)
+    return data
 
 
 def _check_left_to_train(cfg: DictConfig, path: Path, data: dict) -> None:
@@ -110,9 +118,9 @@ def initialise_from(cfg: DictConfig, model) -> str | None:
     path = Path(str(source)).expanduser()
     if not path.is_absolute():
         path = Path(cfg.paths.root_dir) / path
-    resolve_checkpoint(OmegaConf.create({"ckpt_path": str(path), "paths": cfg.paths, "task_name": cfg.task_name}),
-                       model)
-    state = torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
+    if not path.is_file():
+        raise UserError(f"init_from={path}: no such file (give a checkpoint whose weights start the run)")
+    state = _checked_checkpoint(path, model, "init_from")["state_dict"]
     weights = {k: v for k, v in state.items() if k.startswith(("net.", "ema."))}
     missing, unexpected = model.load_state_dict(weights, strict=False)
     missing = [k for k in missing if k.startswith("net.")]
@@ -160,6 +168,9 @@ def train(cfg: DictConfig) -> dict:
         ckpt_path = resolve_checkpoint(cfg, model)
         init_path = None if ckpt_path else initialise_from(cfg, model)
         callbacks, loggers = _callbacks(cfg), _loggers(cfg)
+        if str(cfg.trainer.get("accelerator")) in ("gpu", "cuda") and not torch.cuda.is_available():
+            raise UserError(f"trainer.accelerator={cfg.trainer.accelerator}: torch sees no CUDA GPU here "
+                            f"(torch {torch.__version__}, torch.cuda.is_available() is False); use trainer=cpu")
         trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     except Exception as exc:  # config and data problems: one clear line, not a traceback
         raise unwrap_instantiation_error(exc) from exc
