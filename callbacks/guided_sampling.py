@@ -11,11 +11,13 @@ and rerun callbacks read what it produced from `common.shared_results(trainer).s
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Callable
 
 import lightning as L
 import torch
+from lightning.pytorch.utilities import rank_zero_info
 
 from effgrasp.energy import PhysicsEnergy
 from effgrasp.io.grasps import load_object, save_grasps
@@ -92,6 +94,11 @@ class GuidedSamplingCallback(L.Callback):
                   "grasps_per_object": self.grasps_per_object, "object_model": self.object_model}
         was_training = pl_module.training
         pl_module.eval()
+        # One line per phase: with the defaults this takes tens of seconds after the
+        # validation bar has finished, which otherwise reads as a hang.
+        rank_zero_info(f"[guided_sampling] epoch {trainer.current_epoch}: sampling {len(entries)} objects x "
+                       f"{self.grasps_per_object} grasps ({', '.join(self.variants)}, NFE {sampler.nfe})")
+        started = time.perf_counter()
         for variant, guidance in self.variants.items():
             states, index, trajs, seconds = [], [], [], 0.0
             terms = {"total": [], "erf": [], "spf": [], "srf": []}
@@ -120,4 +127,5 @@ class GuidedSamplingCallback(L.Callback):
             latest["trajectories"][variant] = trajs
         if was_training:
             pl_module.train()
+        rank_zero_info(f"[guided_sampling] epoch {trainer.current_epoch}: done in {time.perf_counter() - started:.0f} s")
         self.latest = shared.samples = latest

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import logging
 
 import lightning as L
 import pytest
@@ -41,9 +42,12 @@ def _sampling(**kwargs) -> GuidedSamplingCallback:
                                   energy=PhysicsEnergy(), n_surface_points=256, **kwargs)
 
 
-def test_sampling_and_rerun_callbacks_write_files_and_log(tmp_path, data_root) -> None:
+def test_sampling_and_rerun_callbacks_write_files_and_log(tmp_path, data_root, caplog) -> None:
     sampling, rerun = _sampling(), RerunTrajectoryCallback(n_grasps=2)
-    trainer, _ = _fit(tmp_path, data_root, [sampling, rerun])
+    with caplog.at_level(logging.INFO):
+        trainer, _ = _fit(tmp_path, data_root, [sampling, rerun])
+    # The evaluation says what it does (it runs long after the validation bar has ended).
+    assert "[guided_sampling] epoch 1: sampling 1 objects x 2 grasps (vanilla, guided, NFE 3)" in caplog.text
     assert sampling.keep_trajectories, "a rerun callback asks the sampler to keep trajectories"
     assert sampling.latest["epoch"] == 1  # epoch 2 of 2 (every_n_epochs=2), not epoch 1
     for variant in ("vanilla", "guided"):
