@@ -130,6 +130,9 @@ def test_both_engines_fail_only_the_bad_objects_grasps(tmp_path, cube, bad, requ
     assert all(entry["mesh_path"] in v["error"] for v in failed["engines"].values())
     assert failed["suc6_pybullet"] is False and failed["suc6_mujoco"] is False
     assert [o["name"] for o in m["failed_objects"]] == [entry["name"]]
+    # The agreement is over the grasps the engines judged: the bad object's are left out.
+    assert m["agreement"]["n"] == 1 and m["agreement"]["unjudged"] == 1
+    assert [o["name"] for o in m["agreement"]["objects"]] == [cube["name"]]
 
 
 # -- bug 2: the reason of a failed object, on stderr and in the metrics JSON -------------

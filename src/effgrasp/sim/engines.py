@@ -146,9 +146,14 @@ def add_engine_metrics(metrics: dict, rows: Sequence[dict], states, index, objec
         verdicts[name] = [bool(r["suc6"]) for r in sub]
     if len(engines) >= 2:
         a, b = engines[0], engines[1]
-        agreement = compare_by_object(verdicts[a], verdicts[b], np.asarray(index), objects, names=(a, b))
+        # Grasps of an object that never loaded were judged by neither engine: counted,
+        # they would add agreeing "fails" (a file with one bad object read 75 % for 50 %).
+        judged = np.array([not r.get("object_error") for r in rows], dtype=bool)
+        agreement = compare_by_object(np.asarray(verdicts[a])[judged], np.asarray(verdicts[b])[judged],
+                                      np.asarray(index)[judged], objects, names=(a, b))
         agreement["engines"] = [a, b]
         agreement["on"] = "suc6"
+        agreement["unjudged"] = int((~judged).sum())
         metrics["agreement"] = agreement
         by_index = {r["index"]: r for r in agreement["objects"]}
         for row in metrics["objects"]:
