@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from .errors import OneLineArgumentParser, report
+from .errors import USER_ERRORS, OneLineArgumentParser, UserError, check_output, report
 
 __all__ = ["main", "build_parser", "inspect_dataset", "export_dataset"]
 
@@ -68,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
                                        "proxy-to-source distance")
     mesh.add_argument("mesh", help="mesh file (.obj, .stl, .ply, .glb, .gltf, .off)")
     mesh.add_argument("--scale", type=float, default=1.0, help="multiplies the file's vertices (to metres)")
-    mesh.add_argument("--out", default=None, help="also write the watertight proxy here (e.g. repaired.obj)")
+    mesh.add_argument("--out", default=None,
+                      help="also write the watertight proxy here: .obj, .stl, .ply, .glb or .off (e.g. repaired.obj)")
     mesh.add_argument("--size-check", choices=("warn", "error", "off"), default="warn",
                       help="largest extent outside 1-50 cm: warn (default), error or off")
     mesh.add_argument("--json", default=None, help="also write the report as JSON here")
@@ -151,6 +152,23 @@ def _print_inspect(info: dict) -> None:
         print(f"  below target: {len(info['objects_below_target'])} objects")
 
 
+def _check_mesh_outputs(args: argparse.Namespace, check_proxy_path) -> None:
+    """`effgrasp-data mesh`: refuse, before the repair, an --out or --json that would
+    destroy a file (the source mesh, the other output) or that cannot be written.
+
+    Raises:
+        UserError: a directory, the source mesh, or --json and --out the same file.
+        InputError: an --out suffix that no mesh exporter writes.
+    """
+    if args.out is not None:
+        check_output(args.out, "--out ", [args.mesh])
+        check_proxy_path(args.out, "--out ")
+    if args.json is not None:
+        if args.out is not None and Path(args.json).resolve() == Path(args.out).resolve():
+            raise UserError(f"--json {args.json}: is also --out; give the report and the proxy a file each")
+        check_output(args.json, "--json ", [args.mesh])
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -187,8 +205,9 @@ def main(argv: list[str] | None = None) -> int:
                 write_json(verified, args.json)
             print(json.dumps({k: v for k, v in verified.items() if k != "protocol"}, indent=1))
         elif args.command == "mesh":
-            from effgrasp.objects.check import check_mesh, format_check
+            from effgrasp.objects.check import check_mesh, check_proxy_path, format_check
 
+            _check_mesh_outputs(args, check_proxy_path)
             info = check_mesh(args.mesh, scale=args.scale, out=args.out, size_check=args.size_check)
             print("\n".join(format_check(info)))
             if args.json:
@@ -198,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             path = export_dataset(args.dir, args.out, args.dataset, args.split, args.limit, args.per_object)
             print(f"wrote {path}")
-    except (FileNotFoundError, ValueError) as exc:  # InputError (bad files, settings) included
+    except (*USER_ERRORS, ValueError) as exc:  # InputError (bad files, settings) included
         return report("effgrasp-data", exc)
     return 0
 

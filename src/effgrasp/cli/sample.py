@@ -1,7 +1,9 @@
 """`effgrasp-sample`: grasps from a checkpoint, vanilla or guided (Hydra config `conf/sample.yaml`).
 
-Writes a grasp file (`out`), a JSON summary beside it (time per grasp, energy terms) and,
-with `rerun=FILE.rrd`, the sampling trajectories of the first object.
+Writes a grasp file (`out`), a JSON summary beside it (`out` with the suffix `.json`: time
+per grasp, energy terms), with `evaluate=true` the metrics (`.metrics.json`) and, with
+`rerun=FILE.rrd`, the sampling trajectories of the first object. Settings, inputs and these
+paths are checked before any work.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
+from ..atomic import atomic_write_bytes
 from ..errors import ConfigError, InputError
 from .config import CONF_DIR, register_resolvers
-from .errors import USER_ERRORS, UserError, fail, one_line, unwrap_instantiation_error
+from .errors import USER_ERRORS, UserError, check_output, one_line, unwrap_instantiation_error
+from .sweep import end_job
 
 __all__ = ["main", "sample"]
 
@@ -24,25 +28,42 @@ register_resolvers()
 
 
 def _objects_file(path: Path) -> list[dict]:
-    """Entries of an `objects_file`: a JSON list of {"name", "mesh_path", "scale"}."""
+    """Entries of an `objects_file`: a JSON list of {"name", "mesh_path", "scale"}.
+
+    A relative `mesh_path` is read against the folder of the JSON file (not the folder the
+    command runs in), so that a list and its meshes can be moved together. Every entry is
+    checked here, before any work: a bad last entry must not cost the sampling of the others.
+
+    Raises:
+        UserError: no such file, or an entry's mesh file is missing.
+        InputError: not JSON, not a non-empty list, or an entry without a name, a mesh
+            path or a positive scale.
+    """
     if not path.is_file():
         raise UserError(f"objects_file={path}: no such file")
     try:
-        entries = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(f"objects_file={path}: not JSON ({exc})") from exc
+        entries = json.loads(path.read_bytes().decode("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"objects_file={path}: not JSON ({one_line(exc)})") from exc
     if not isinstance(entries, list) or not entries:
         raise InputError(f"objects_file={path}: expected a non-empty JSON list of objects")
+    folder = path.resolve().parent
+    out = []
     for i, e in enumerate(entries):
         if not isinstance(e, dict) or not {"name", "mesh_path"} <= set(e):
             raise InputError(f"objects_file={path}: entry {i} needs 'name' and 'mesh_path' (and 'scale')")
+        if not isinstance(e["mesh_path"], str) or not e["mesh_path"]:
+            raise InputError(f"objects_file={path}: entry {i} ({e['name']}): mesh_path must be a file path "
+                             f"(a string), got {e['mesh_path']!r}")
         scale = e.get("scale", 1.0)
         if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < float(scale) < float("inf"):
             raise InputError(f"objects_file={path}: entry {i} ({e['name']}): scale must be a number > 0, got {scale!r}")
-        if not Path(e["mesh_path"]).expanduser().is_file():
-            raise UserError(f"objects_file={path}: entry {i} ({e['name']}): no mesh file {e['mesh_path']}")
-    return [{"name": str(e["name"]), "mesh_path": str(Path(e["mesh_path"]).expanduser().resolve()),
-             "scale": float(e.get("scale", 1.0))} for e in entries]
+        mesh = folder / Path(e["mesh_path"]).expanduser()  # an absolute mesh_path replaces the folder
+        if not mesh.is_file():
+            raise UserError(f"objects_file={path}: entry {i} ({e['name']}): no mesh file {e['mesh_path']} "
+                            f"(relative paths are read from {folder})")
+        out.append({"name": str(e["name"]), "mesh_path": str(mesh.resolve()), "scale": float(scale)})
+    return out
 
 
 def _objects(cfg: DictConfig) -> tuple[list[dict], object]:
@@ -88,6 +109,124 @@ def _count(cfg: DictConfig, key: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
     return value
+
+
+def _optional_count(cfg: DictConfig, key: str) -> int | None:
+    """`cfg[key]` as None or an integer >= 1, else a ConfigError naming the setting."""
+    if cfg.get(key) is None:
+        return None
+    return _count(cfg, key)
+
+
+def _choice(cfg: DictConfig, key: str, choices: tuple[str, ...]) -> str:
+    """`cfg[key]`, one of `choices`, else a ConfigError naming the setting and the choices."""
+    value = cfg.get(key)
+    if value not in choices:
+        raise ConfigError(f"{key} must be one of {', '.join(choices)}, got {value!r}")
+    return str(value)
+
+
+def _check_settings(cfg: DictConfig) -> None:
+    """Check every plain setting before any work (model load, sampling, simulation).
+
+    The settings read only at the end (eval_engine, rerun_mode, ...) must fail here: found
+    after the sampling they cost its time, and the grasp file was already replaced.
+
+    Raises:
+        ConfigError: a setting out of its range, naming it and what was expected.
+        UserError: device=cuda without a CUDA device.
+    """
+    from effgrasp.flow import METHODS
+    from effgrasp.objects.units import SIZE_CHECKS
+    from effgrasp.viz.recording import MODES
+
+    for key in ("n", "nfe", "n_surface_points", "rerun_grasps"):
+        _count(cfg, key)
+    for key in ("object_points", "max_objects", "eval_workers"):
+        _optional_count(cfg, key)
+    seed = cfg.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(f"seed must be an integer, got {seed!r}")
+    if cfg.get("method") is not None:
+        _choice(cfg, "method", METHODS)
+    _choice(cfg, "size_check", SIZE_CHECKS)
+    _choice(cfg, "rerun_mode", MODES)
+    _choice(cfg, "eval_engine", ("pybullet", "mujoco", "both"))
+    if not isinstance(cfg.get("evaluate", False), bool):
+        raise ConfigError(f"evaluate must be true or false, got {cfg.get('evaluate')!r}")
+    device = str(cfg.device)
+    if device != "cpu" and not device.startswith("cuda"):
+        raise ConfigError(f"device must be cpu or cuda (cuda:N), got {device!r}")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError("device=cuda but no CUDA device is available; use device=cpu")
+
+
+def _output_paths(cfg: DictConfig, inputs: list[str]) -> dict[str, Path | None]:
+    """The files this run writes, checked before any work.
+
+    The summary goes to `out` with its suffix replaced by `.json` and, with evaluate=true,
+    the metrics by `.metrics.json` (the names effgrasp-sample -m sweeps and the studies
+    read): an `out` ending in `.json` would have its grasps overwritten by the summary.
+
+    Args:
+        cfg: the sample config (`out`, `rerun`, `evaluate`).
+        inputs: files the run reads (checkpoint, meshes, objects file): never written.
+
+    Returns:
+        {"out", "summary", "metrics" (None without evaluate), "rerun" (None without rerun)}.
+
+    Raises:
+        UserError: a path that is a directory, under a file, an input, one of the other
+            outputs, or an `out` ending in `.json`.
+    """
+    out = Path(str(cfg.out)).expanduser()
+    if out.suffix.lower() == ".json":
+        raise UserError(f"out={out}: a grasp file must not end in .json: the summary is written to out with its "
+                        f"suffix replaced by .json ({out.with_suffix('.json').name}), which would overwrite the "
+                        f"grasps; use e.g. out={out.with_suffix('.pt')}")
+    paths: dict[str, Path | None] = {
+        "out": out, "summary": out.with_suffix(".json"),
+        "metrics": out.with_suffix(".metrics.json") if cfg.get("evaluate", False) else None,
+        "rerun": None if cfg.get("rerun") is None else Path(str(cfg.rerun)).expanduser()}
+    labels = {"out": "out=", "summary": f"out={out}: its summary ", "metrics": f"out={out}: its metrics ",
+              "rerun": "rerun="}
+    for key, path in paths.items():
+        if path is None:
+            continue
+        check_output(path, labels[key], inputs)
+        parent = next((p for p in path.absolute().parents if p.exists()), None)
+        if parent is not None and not parent.is_dir():
+            raise UserError(f"{labels[key]}{path}: {parent} is a file, not a folder")
+    rerun = paths["rerun"]
+    if rerun is not None:
+        for key, what in (("out", "the grasp file"), ("summary", "the summary"), ("metrics", "the metrics")):
+            other = paths[key]
+            if other is not None and rerun.absolute() == other.absolute():
+                raise UserError(f"rerun={rerun}: is also {what} of out={out}; give the trajectories their own "
+                                f"file, e.g. rerun={out.with_suffix('.rrd')}")
+    return paths
+
+
+def _ckpt_path(cfg: DictConfig) -> Path:
+    """`ckpt_path`, which must be a file (checked before any work)."""
+    ckpt = Path(str(cfg.ckpt_path)).expanduser()
+    if ckpt.is_dir():
+        raise UserError(f"ckpt_path={ckpt}: is a directory; expected a checkpoint file (.ckpt)")
+    if not ckpt.is_file():
+        raise UserError(f"checkpoint not found: ckpt_path={ckpt}")
+    return ckpt
+
+
+def _hand(cfg: DictConfig):
+    """The hand of the energies, built before any work: its settings fail early."""
+    from effgrasp.hand import ShadowHand
+
+    try:
+        return ShadowHand(device=cfg.device, n_surface_points=int(cfg.n_surface_points), urdf_path=cfg.hand_urdf)
+    except FileNotFoundError as exc:
+        raise UserError(f"hand_urdf={cfg.hand_urdf}: {one_line(exc)}") from exc
+    except ValueError as exc:  # e.g. n_surface_points too few for the hand's links
+        raise ConfigError(f"hand: {one_line(exc)}") from exc
 
 
 def _build(section: str, cfg: DictConfig):
@@ -136,22 +275,36 @@ def _calls_kernel(guidance, energy, device: str) -> bool:
 def sample(cfg: DictConfig) -> dict:
     """Sample `cfg.n` grasps per object; returns the summary written beside the grasp file.
 
+    Everything the user can get wrong is checked before the checkpoint is loaded: the
+    settings, the object list, the output paths, the guidance and energy, the hand. The
+    meshes given as object= or objects_file= are all loaded before the first sampling.
+
     Raises:
         UserError, InputError (ConfigError, MeshError), FileNotFoundError: a problem with
         the settings or input files; the message is meant to be printed as one line.
     """
-    from effgrasp.hand import ShadowHand
     from effgrasp.io.grasps import load_object, save_grasps
     from effgrasp.modules import load_module
 
-    n, nfe = _count(cfg, "n"), _count(cfg, "nfe")
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError("device=cuda but no CUDA device is available; use device=cpu")
-    ckpt = Path(str(cfg.ckpt_path)).expanduser()
+    _check_settings(cfg)
+    n, nfe = int(cfg.n), int(cfg.nfe)
+    try:
+        entries, dm = _objects(cfg)
+    except USER_ERRORS:
+        raise
+    except Exception as exc:  # data=...: Hydra wraps what the DataModule raised
+        raise unwrap_instantiation_error(exc) from exc
+    ckpt = _ckpt_path(cfg)
+    inputs = [str(ckpt), *(e["mesh_path"] for e in entries if e.get("mesh_path")),
+              *([str(cfg.objects_file)] if cfg.get("objects_file") is not None else [])]
+    paths = _output_paths(cfg, inputs)
+    out = paths["out"]
     guidance = _build("guidance", cfg) if cfg.get("guidance") is not None else None
     energy = _build("energy", cfg)
     if guidance is not None:
         _check_guidance(guidance)
+    hand = _hand(cfg)
+    size_check = str(cfg.get("size_check", "warn"))
     warm = None
     if _calls_kernel(guidance, energy, str(cfg.device)):
         from effgrasp.energy import kernels
@@ -160,21 +313,36 @@ def sample(cfg: DictConfig) -> dict:
         # objects' loading, instead of paying it inside the first object's sampling.
         warm = kernels.warm_up_in_background()
     try:
-        module = load_module(ckpt, map_location=cfg.device).to(cfg.device)
-        entries, dm = _objects(cfg)
-    except Exception as exc:
-        raise unwrap_instantiation_error(exc) from exc
+        try:
+            module = load_module(ckpt, map_location=cfg.device).to(cfg.device)
+        except USER_ERRORS:
+            raise
+        except ValueError as exc:  # e.g. another model kind than the checkpoint's
+            raise UserError(f"ckpt_path={ckpt}: {one_line(exc)}") from exc
+        # The user's meshes (object=, objects_file=) are all loaded and repaired before the
+        # first sampling (after the checkpoint, which takes a second where a repair can
+        # take ten), so that a bad one fails before the others' work. A dataset's objects
+        # (data=) were checked by check_files and load one at a time (hundreds of them
+        # need not all be held at once).
+        objects = None if dm is not None else [
+            load_object(entry, n_points=10240, size_check=size_check).to(cfg.device) for entry in entries]
+        if warm is not None:
+            warm.join()
+    except BaseException:
+        # The warm-up thread is a daemon inside numba: an interpreter that exits while it
+        # runs can abort ("terminate called without an active exception", exit 134).
+        if warm is not None:
+            warm.join()
+        raise
     n_points = _object_points(cfg, module)
     sampler = module.sampler(nfe=nfe, method=cfg.method)
-    hand = ShadowHand(device=cfg.device, n_surface_points=int(cfg.n_surface_points), urdf_path=cfg.hand_urdf)
     states, index, seconds, terms = [], [], 0.0, {"total": [], "erf": [], "spf": [], "srf": []}
     first_traj = None
-    if warm is not None:
-        warm.join()
     from tqdm.auto import tqdm
 
     for k, entry in enumerate(tqdm(entries, desc="sampling", unit="object", disable=len(entries) < 2)):
-        obj = load_object(entry, n_points=10240, size_check=str(cfg.get("size_check", "warn"))).to(cfg.device)
+        obj = objects[k] if objects is not None else \
+            load_object(entry, n_points=10240, size_check=size_check).to(cfg.device)
         if dm is not None:
             points, normals = dm.object_points(entry["name"], entry["scale"], n=n_points, seed=cfg.seed)
         else:
@@ -192,7 +360,6 @@ def sample(cfg: DictConfig) -> dict:
         seconds += res.seconds
         if keep_traj:
             first_traj = (sampler.trajectory_states(res).cpu(), obj)
-    out = Path(str(cfg.out)).expanduser()
     meta = {"ckpt_path": str(ckpt), "kind": sampler.kind, "nfe": sampler.nfe, "method": sampler.method,
             "guidance": None if cfg.get("guidance") is None else
             {"target": cfg.guidance._target_, **{k: v for k, v in dict(cfg.guidance).items() if not k.startswith("_")}},
@@ -209,7 +376,7 @@ def sample(cfg: DictConfig) -> dict:
 
         metrics = evaluate(out, workers=cfg.get("eval_workers"), per_grasp=True, progress=True,
                            engine=str(cfg.get("eval_engine", "pybullet")))
-        write_json(metrics, out.with_suffix(".metrics.json"))
+        write_json(metrics, paths["metrics"])
         summary["sim"] = {k: metrics[k] for k in metrics
                           if k.split("_")[0] in ("suc6", "suc1", "valid", "div") or k in ("pen_mm", "n", "engine")}
         if "agreement" in metrics:
@@ -221,12 +388,12 @@ def sample(cfg: DictConfig) -> dict:
         traj, obj = first_traj
         traj = traj[:, : int(cfg.rerun_grasps)]
         e = energy(hand, obj, traj.to(cfg.device))
-        path = write_trajectory_recording(Path(str(cfg.rerun)).expanduser(), obj.display_mesh, hand, traj,
+        path = write_trajectory_recording(paths["rerun"], obj.display_mesh, hand, traj,
                                           {k: getattr(e, k).cpu() for k in terms},
                                           per_grasp[: traj.shape[1]] if per_grasp else None, mode=cfg.rerun_mode,
                                           times=torch.linspace(0, 1, traj.shape[0]))
         summary["rerun"] = str(path)
-    out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write_bytes(paths["summary"], (json.dumps(summary, indent=2) + "\n").encode())
     _print(summary)
     return summary
 
@@ -258,8 +425,8 @@ def _print(summary: dict) -> None:
 def _hydra_main(cfg: DictConfig) -> None:
     try:
         sample(cfg)
-    except USER_ERRORS as exc:  # bad settings or input, wherever found: one line, exit 2
-        fail("effgrasp-sample", exc)
+    except USER_ERRORS as exc:  # bad settings or input, wherever found: one line, exit 2 (a sweep goes on)
+        end_job("effgrasp-sample", exc, cfg.paths.output_dir)
 
 
 def main() -> None:

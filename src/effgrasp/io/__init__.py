@@ -1,5 +1,6 @@
-"""Grasp files (`effgrasp.grasps/1`) and dataset formats (DGA's layout)."""
+"""Grasp files (`effgrasp.grasps/1`), dataset formats (DGA's layout) and checkpoint weights."""
 
+from effgrasp.io.checkpoint import load_weights, weights_mismatch
 from effgrasp.io.dga import (
     GraspRecords,
     read_dga_grasps,
@@ -26,11 +27,13 @@ __all__ = [
     "default_hand",
     "load_grasps",
     "load_object",
+    "load_weights",
     "read_dga_grasps",
     "read_object_pcds",
     "read_split_json",
     "save_grasps",
     "validate_grasps",
+    "weights_mismatch",
     "write_dga_grasps",
     "write_object_pcds",
     "write_split_json",

@@ -14,14 +14,16 @@ A grasp file is a `torch.save`d dict (format "effgrasp.grasps/1"):
 
 from __future__ import annotations
 
+import io
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from effgrasp.atomic import atomic_write_bytes
 
 __all__ = [
     "FORMAT",
@@ -113,15 +115,9 @@ def save_grasps(
         "meta": dict(meta),
     }
     validate_grasps(data, str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(data, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    buffer = io.BytesIO()
+    torch.save(data, buffer)
+    atomic_write_bytes(path, buffer.getvalue())  # and readable like any other file (mkstemp's is 0600)
     return path
 
 

@@ -195,6 +195,7 @@ def load_module(path: str | Path, map_location: str | torch.device = "cpu") -> G
     Raises:
         FileNotFoundError: no such checkpoint.
         ValueError: not an effgrasp checkpoint, or unreadable.
+        InputError: weights that do not fit the network of the checkpoint's net_config.
     """
     from .diffusion import DiffusionModule
     from .flow_matching import FlowMatchingModule
@@ -216,5 +217,7 @@ def load_module(path: str | Path, map_location: str | torch.device = "cpu") -> G
     hparams = {k: v for k, v in ckpt.get("hyper_parameters", {}).items() if k not in ("optimizer", "scheduler")}
     module = cls(net=net_from_config_dict(meta["net_config"]), **hparams)
     module.on_load_checkpoint(ckpt)
-    module.load_state_dict(ckpt["state_dict"])
+    from ..io.checkpoint import load_weights
+
+    load_weights(module, ckpt.get("state_dict"), path)  # a mismatch is one line, not a RuntimeError
     return module.eval()

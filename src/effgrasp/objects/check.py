@@ -3,12 +3,38 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["check_mesh", "format_check"]
+from effgrasp.atomic import atomic_write_bytes
+from effgrasp.errors import InputError
+
+__all__ = ["PROXY_SUFFIXES", "check_mesh", "check_proxy_path", "format_check"]
+
+#: Suffixes the proxy can be written as: trimesh's mesh exporters that write one file
+#: (.gltf is left out: it writes its buffers as further files beside it; .xyz takes points).
+PROXY_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".off")
+
+
+def check_proxy_path(out: str | os.PathLike[str], option: str = "out=") -> Path:
+    """Refuse a proxy path whose suffix no exporter writes a mesh as, before any work.
+
+    Args:
+        out: where the proxy would be written.
+        option: how the caller names it (``--out ``), for the message.
+
+    Returns:
+        `out` as a Path.
+
+    Raises:
+        InputError: the suffix is not one of :data:`PROXY_SUFFIXES`.
+    """
+    out = Path(out)
+    if out.suffix.lower() not in PROXY_SUFFIXES:
+        raise InputError(f"{option}{out}: cannot write a mesh as {out.suffix or '(no suffix)'!r}; "
+                         f"expected one of {', '.join(PROXY_SUFFIXES)}")
+    return out
 
 
 def check_mesh(
@@ -23,8 +49,8 @@ def check_mesh(
     Args:
         path: mesh file.
         scale: multiplies the file's vertices (to metres).
-        out: also write the watertight proxy here (any suffix trimesh writes, e.g. .obj),
-            atomically.
+        out: also write the watertight proxy here, atomically; its suffix must be one of
+            :data:`PROXY_SUFFIXES` (checked before any work by :func:`check_proxy_path`).
         size_check: "warn", "error" or "off" (see :func:`effgrasp.objects.units.check_extent`).
         cache_dir: proxy/SDF cache; None is the default cache.
 
@@ -35,10 +61,22 @@ def check_mesh(
 
     Raises:
         FileNotFoundError, MeshError: as :meth:`ObjectModel.from_file`.
+        InputError: an `out` suffix that no mesh exporter writes.
+        ConfigError: an unknown `size_check`.
     """
     from effgrasp.objects.model import ObjectModel
+    from effgrasp.objects.units import check_extent
 
-    obj = ObjectModel.from_file(path, scale=scale, n_points=256, size_check=size_check, cache_dir=cache_dir)
+    check_extent(0.1, "--size-check", mode=size_check)  # an unknown mode fails before the repair
+    if out is not None:
+        check_proxy_path(out)
+    # The size is checked here rather than by ObjectModel: the report prints the warning
+    # (logging it as well showed it twice), and the fix it suggests is this command's
+    # --scale, not effgrasp-sample's object_scale=.
+    obj = ObjectModel.from_file(path, scale=scale, n_points=256, size_check="off", cache_dir=cache_dir)
+    extent = float(np.max(obj.mesh.extents))
+    obj.repair["size_warning"] = check_extent(extent, str(path), scale, size_check, option="--scale ",
+                                              log_warning=False)
     source = obj.display_mesh
     info = {
         "path": str(path),
@@ -59,15 +97,8 @@ def check_mesh(
     }
     if out is not None:
         out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=out.suffix)
-        os.close(fd)
-        try:
-            obj.mesh.export(tmp)
-            os.replace(tmp, out)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        data = obj.mesh.export(file_type=out.suffix.lower().lstrip("."))
+        atomic_write_bytes(out, data.encode() if isinstance(data, str) else data)
         info["out"] = str(out)
     return info
 
