@@ -62,3 +62,19 @@ def test_training_curves_read_tensorboard_and_plot(tmp_path) -> None:
     assert png.stat().st_size > 1000
     with pytest.raises(FileNotFoundError, match="no TensorBoard event file"):
         read_scalars(tmp_path / "empty", ("val/loss",))
+
+
+def test_a_failed_recording_keeps_the_old_file_and_leaves_no_temp_file(tmp_path, hand: ShadowHand) -> None:
+    old = tmp_path / "traj.rrd"
+    old.write_bytes(b"the previous recording")
+
+    class Broken:  # a hand whose meshes fail half-way through the recording
+        dim, device = hand.dim, hand.device
+
+        def mesh(self, state):
+            raise RuntimeError("mesh failed")
+
+    with pytest.raises(RuntimeError, match="mesh failed"):
+        write_trajectory_recording(old, make_shape("box", 0), Broken(), hand.rest_state(2)[None], mode="mesh")
+    assert old.read_bytes() == b"the previous recording"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["traj.rrd"]

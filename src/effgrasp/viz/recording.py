@@ -20,6 +20,8 @@ import numpy as np
 import torch
 import trimesh
 
+from ..atomic import atomic_path
+
 __all__ = ["write_trajectory_recording", "MODES"]
 
 MODES = ("mesh", "points")
@@ -64,41 +66,41 @@ def write_trajectory_recording(
     if trajectory.dim() != 3 or trajectory.shape[-1] != hand.dim:
         raise ValueError(f"trajectory must be (steps, grasps, {hand.dim}), got {tuple(trajectory.shape)}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    rec = rr.RecordingStream(name, recording_id=path.stem)
-    rec.save(str(tmp))
-    rec.log("object", rr.Mesh3D(vertex_positions=np.asarray(object_mesh.vertices, dtype=np.float32),
-                                triangle_indices=np.asarray(object_mesh.faces, dtype=np.uint32),
-                                vertex_normals=np.asarray(object_mesh.vertex_normals, dtype=np.float32),
-                                albedo_factor=[0.75, 0.75, 0.78]), static=True)
-    traj = trajectory.detach().float().cpu()
-    steps, n = traj.shape[:2]
-    with torch.no_grad():
-        points = hand.surface_points(traj.reshape(-1, hand.dim).to(hand.device)).cpu().reshape(steps, n, -1, 3) \
-            if mode == "points" else None
-    for s in range(steps):
-        rec.set_time("flow_step", sequence=s)
-        if times is not None:
-            rec.set_time("flow_time", duration=float(times[s]))
-        for i in range(n):
-            colour = _COLOURS[i % len(_COLOURS)]
-            if mode == "points":
-                rec.log(f"grasps/{i}/hand", rr.Points3D(points[s, i].numpy(), colors=colour, radii=0.0015))
-            else:
-                mesh = hand.mesh(traj[s, i])
-                rec.log(f"grasps/{i}/hand", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
-                                                      triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
-                                                      albedo_factor=(colour / 255.0).tolist()))
-            for term, values in (energies or {}).items():
-                rec.log(f"energy/{term}/{i}", rr.Scalars([float(values[s, i])]))
-    if sim_results:
-        rec.set_time("flow_step", sequence=steps - 1)
-        for i, res in enumerate(sim_results[:n]):
-            verdict = "holds (Suc.6)" if res.get("suc6") else ("Suc.1 only" if res.get("suc1") else "fails")
-            pen = res.get("pen_mm")
-            rec.log(f"sim/{i}", rr.TextLog(f"grasp {i}: {verdict}" + (f", pen {pen:.1f} mm" if pen is not None else "")))
-    rec.flush()
-    del rec  # closes the file sink
-    os.replace(tmp, path)
+    # A unique temp file, renamed when complete and removed on failure: a reader never
+    # sees half a recording, and two writers of one path do not share a temp file.
+    with atomic_path(path) as tmp:
+        rec = rr.RecordingStream(name, recording_id=path.stem)
+        rec.save(str(tmp))
+        rec.log("object", rr.Mesh3D(vertex_positions=np.asarray(object_mesh.vertices, dtype=np.float32),
+                                    triangle_indices=np.asarray(object_mesh.faces, dtype=np.uint32),
+                                    vertex_normals=np.asarray(object_mesh.vertex_normals, dtype=np.float32),
+                                    albedo_factor=[0.75, 0.75, 0.78]), static=True)
+        traj = trajectory.detach().float().cpu()
+        steps, n = traj.shape[:2]
+        with torch.no_grad():
+            points = hand.surface_points(traj.reshape(-1, hand.dim).to(hand.device)).cpu().reshape(steps, n, -1, 3) \
+                if mode == "points" else None
+        for s in range(steps):
+            rec.set_time("flow_step", sequence=s)
+            if times is not None:
+                rec.set_time("flow_time", duration=float(times[s]))
+            for i in range(n):
+                colour = _COLOURS[i % len(_COLOURS)]
+                if mode == "points":
+                    rec.log(f"grasps/{i}/hand", rr.Points3D(points[s, i].numpy(), colors=colour, radii=0.0015))
+                else:
+                    mesh = hand.mesh(traj[s, i])
+                    rec.log(f"grasps/{i}/hand", rr.Mesh3D(vertex_positions=np.asarray(mesh.vertices, dtype=np.float32),
+                                                          triangle_indices=np.asarray(mesh.faces, dtype=np.uint32),
+                                                          albedo_factor=(colour / 255.0).tolist()))
+                for term, values in (energies or {}).items():
+                    rec.log(f"energy/{term}/{i}", rr.Scalars([float(values[s, i])]))
+        if sim_results:
+            rec.set_time("flow_step", sequence=steps - 1)
+            for i, res in enumerate(sim_results[:n]):
+                verdict = "holds (Suc.6)" if res.get("suc6") else ("Suc.1 only" if res.get("suc1") else "fails")
+                pen = res.get("pen_mm")
+                rec.log(f"sim/{i}", rr.TextLog(f"grasp {i}: {verdict}" + (f", pen {pen:.1f} mm" if pen is not None else "")))
+        rec.flush()
+        del rec  # closes the file sink
     return path
