@@ -104,3 +104,20 @@ def test_save_refuses_bad_input(tmp_path):
             tmp_path / "g.pt", g["states"][:, :30], g["object_index"], g["objects"]
         )
     assert not (tmp_path / "g.pt").exists()
+
+
+def test_a_grasp_file_pins_its_mesh_file(tmp_path) -> None:
+    from effgrasp.errors import MeshError
+    from effgrasp.io.grasps import load_object, mesh_digest
+    from effgrasp.objects.shapes import make_shape
+
+    mesh = tmp_path / "obj.obj"
+    make_shape("box", 0).export(mesh)
+    path = save_grasps(tmp_path / "g.pt", torch.zeros(1, 33), [0], [{"name": "box", "mesh_path": str(mesh)}])
+    (entry,) = load_grasps(path)["objects"]
+    assert entry["mesh_sha256"] == mesh_digest(mesh)
+    assert load_object(entry, n_points=64).name == "box"
+    make_shape("sphere", 0).export(mesh)  # another object under the same name
+    with pytest.raises(MeshError, match="obj.obj: the mesh file has changed since the grasps of object 'box'"):
+        load_object(entry, n_points=64)
+    load_object({k: v for k, v in entry.items() if k != "mesh_sha256"}, n_points=64)  # the way out it names

@@ -5,8 +5,10 @@ A grasp file is a `torch.save`d dict (format "effgrasp.grasps/1"):
 - ``format``: "effgrasp.grasps/1"
 - ``states``: (N, 33) float32, de-normalised, object frame (DESIGN.md state layout)
 - ``object_index``: (N,) int64 into ``objects``
-- ``objects``: list of dicts, each ``{"name", "mesh_path", "scale"}`` or, for procedural
-  shapes, ``{"name", "recipe": {"family", "seed"}, "scale"}``
+- ``objects``: list of dicts, each ``{"name", "mesh_path", "scale", "mesh_sha256"}`` or, for
+  procedural shapes, ``{"name", "recipe": {"family", "seed"}, "scale"}``; ``mesh_sha256``
+  (written by `save_grasps`, optional) pins the mesh file: `load_object` refuses a file
+  that has changed since
 - ``hand``: the hand description, e.g. ``{"name": "shadowhand_gymnasium_robotics",
   "mjcf": "<path>"}``
 - ``meta``: sampler settings and anything else (JSON-like values)
@@ -14,6 +16,7 @@ A grasp file is a `torch.save`d dict (format "effgrasp.grasps/1"):
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 from collections.abc import Sequence
@@ -24,6 +27,7 @@ import numpy as np
 import torch
 
 from effgrasp.atomic import atomic_write_bytes
+from effgrasp.errors import MeshError
 
 __all__ = [
     "FORMAT",
@@ -31,6 +35,7 @@ __all__ = [
     "default_hand",
     "load_grasps",
     "load_object",
+    "mesh_digest",
     "save_grasps",
     "validate_grasps",
 ]
@@ -71,7 +76,15 @@ def _object_entry(obj: Any, i: int) -> dict:
         )
     entry.setdefault("scale", 1.0)
     entry.setdefault("mesh_path", None)
+    if entry["mesh_path"] and "mesh_sha256" not in entry and Path(entry["mesh_path"]).is_file():
+        entry["mesh_sha256"] = mesh_digest(entry["mesh_path"])
     return entry
+
+
+def mesh_digest(path: str | os.PathLike[str]) -> str:
+    """SHA-256 (hex) of a mesh file's bytes: pins the object a grasp file's grasps were made for."""
+    with open(path, "rb") as handle:
+        return hashlib.file_digest(handle, "sha256").hexdigest()
 
 
 def _cpu_tensor(x, np_dtype: type, dtype: torch.dtype) -> torch.Tensor:
@@ -240,6 +253,14 @@ def load_object(entry: dict, **kwargs: Any):
 
     scale = float(entry.get("scale", 1.0))
     if entry.get("mesh_path"):
+        pinned = entry.get("mesh_sha256")
+        if pinned and Path(entry["mesh_path"]).is_file() and mesh_digest(entry["mesh_path"]) != pinned:
+            # The grasps were made for the file as it was; on another object their verdicts
+            # would be wrong without a sign of it.
+            raise MeshError(f"{entry['mesh_path']}: the mesh file has changed since the grasps of object "
+                            f"{entry['name']!r} were written (its SHA-256 differs from the grasp file's "
+                            f"mesh_sha256); sample again for the new mesh, or delete the entry's "
+                            f"'mesh_sha256' to use it anyway")
         return ObjectModel.from_file(
             entry["mesh_path"], scale=scale, name=entry["name"], **kwargs
         )
