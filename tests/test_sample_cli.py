@@ -372,3 +372,15 @@ def test_save_grasps_writes_through_the_atomic_helper(tmp_path, monkeypatch) -> 
     with pytest.raises(OSError):
         grasps.save_grasps(out, torch.ones(1, 33), [0], [{"name": "b", "mesh_path": "/b.obj"}])
     assert grasps.load_grasps(out)["states"].shape == (2, 33) and not list(tmp_path.glob(".*"))
+
+
+def test_the_default_checkpoint_is_found_from_another_folder(tmp_path, monkeypatch) -> None:
+    from effgrasp.cli.config import CONF_DIR
+    from effgrasp.cli.sample import _ckpt_path
+    from omegaconf import OmegaConf
+
+    monkeypatch.chdir(tmp_path)  # no checkpoints/ here
+    found = _ckpt_path(OmegaConf.create({"ckpt_path": "checkpoints/synthetic_small.ckpt"}))
+    assert found == CONF_DIR.parent / "checkpoints" / "synthetic_small.ckpt"
+    with pytest.raises(Exception, match="checkpoint not found: ckpt_path=checkpoints/none.ckpt"):
+        _ckpt_path(OmegaConf.create({"ckpt_path": "checkpoints/none.ckpt"}))

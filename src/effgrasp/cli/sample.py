@@ -210,6 +210,9 @@ def _output_paths(cfg: DictConfig, inputs: list[str]) -> dict[str, Path | None]:
 def _ckpt_path(cfg: DictConfig) -> Path:
     """`ckpt_path`, which must be a file (checked before any work)."""
     ckpt = Path(str(cfg.ckpt_path)).expanduser()
+    shipped = CONF_DIR.parent / ckpt
+    if not ckpt.is_absolute() and not ckpt.exists() and shipped.is_file():
+        ckpt = shipped  # the default checkpoints/... of the project, run from another folder
     if ckpt.is_dir():
         raise UserError(f"ckpt_path={ckpt}: is a directory; expected a checkpoint file (.ckpt)")
     if not ckpt.is_file():
