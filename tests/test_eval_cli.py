@@ -113,7 +113,9 @@ def test_add_engine_metrics_takes_results_without_engine_verdicts() -> None:
     add_engine_metrics(metrics, rows, states, index, objects, ("pybullet", "mujoco"), 5.0)
     assert metrics["suc6_pybullet"] == metrics["suc6_mujoco"] == 50.0
     assert metrics["errors_mujoco"] == 1 and metrics["objects"][1]["suc6_mujoco"] == 0.0
-    assert metrics["agreement"]["n"] == 2
+    # The agreement is over judged grasps: the one whose object never loaded is left out.
+    assert metrics["agreement"]["n"] == 1 and metrics["agreement"]["unjudged"] == 1
+    assert "agreement" not in metrics["objects"][1]
 
 
 @pytest.mark.parametrize("bad", ["missing", "empty_mesh"])
