@@ -6,15 +6,19 @@ Progress goes to stderr so that stdout stays valid JSON.
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import json
 import pkgutil
 import sys
 import time
+from pathlib import Path
+
+import torch
 
 from .. import benchmarks
+from ..atomic import atomic_write_bytes
 from ..benchmarks.timing import machine_info
+from .errors import OneLineArgumentParser, UserError, check_output, one_line
 
 __all__ = ["available_benchmarks", "main"]
 
@@ -30,7 +34,7 @@ def available_benchmarks() -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     known = available_benchmarks()
-    parser = argparse.ArgumentParser(prog="effgrasp-bench", description=__doc__.splitlines()[0])
+    parser = OneLineArgumentParser(prog="effgrasp-bench", description=__doc__.splitlines()[0])
     parser.add_argument("--only", default=",".join(known),
                         help=f"comma-separated benchmarks to run (default: all of {','.join(known)})")
     parser.add_argument("--device", default="cpu", help="torch device for the tensor benchmarks (cpu, cuda)")
@@ -41,6 +45,20 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [n for n in chosen if n not in known]
     if unknown:
         parser.error(f"unknown benchmark(s) {', '.join(unknown)}; available: {', '.join(known)}")
+    if not chosen:
+        parser.error(f"--only names no benchmark; available: {', '.join(known)}")
+    # Checked before minutes of benchmarks, not after.
+    try:
+        torch.empty(1, device=args.device)
+    except (RuntimeError, AssertionError, ValueError) as exc:
+        parser.error(f"--device {args.device}: not usable here ({one_line(exc)})")
+    if args.out:
+        try:
+            check_output(args.out, "--out ")
+        except UserError as exc:
+            parser.error(str(exc))
+        if not Path(args.out).absolute().parent.is_dir():
+            parser.error(f"--out {args.out}: the folder {Path(args.out).absolute().parent} does not exist")
 
     results = {}
     for name in chosen:
@@ -54,9 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(doc, indent=2)
     print(text)
     if args.out:
-        from pathlib import Path
-
-        Path(args.out).write_text(text + "\n")
+        atomic_write_bytes(args.out, (text + "\n").encode())
     return 0
 
 

@@ -169,9 +169,28 @@ def _check_mesh_outputs(args: argparse.Namespace, check_proxy_path) -> None:
         check_output(args.json, "--json ", [args.mesh])
 
 
+def _dataset_outputs(args: argparse.Namespace) -> None:
+    """`export --out` and `verify --json`, refused before any work where a write would
+    destroy something: a directory, or any file of the dataset they read (its grasp file,
+    its split file, a shard)."""
+    root = Path(args.dir)
+    inputs = [p for p in root.rglob("*") if p.is_file()] if root.is_dir() else []
+    if args.command == "export":
+        check_output(args.out, "--out ", inputs)
+        if Path(args.out).suffix.lower() == ".json":
+            raise UserError(f"--out {args.out}: a grasp file is a torch file, not JSON; use e.g. "
+                            f"--out {Path(args.out).with_suffix('.pt')}")
+        if args.limit is not None and args.limit < 1:
+            raise UserError(f"--limit must be >= 1, got {args.limit}")
+    elif args.command == "verify" and args.json is not None:
+        check_output(args.json, "--json ", inputs)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.command in ("export", "verify"):
+            _dataset_outputs(args)
         if args.command == "synth":
             from effgrasp.synth.build import PRESETS, build_dataset
 
