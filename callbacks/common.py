@@ -11,14 +11,25 @@ GuidedSamplingCallback -> SimulationEvalCallback -> RerunTrajectoryCallback.
 from __future__ import annotations
 
 import functools
+import logging
 import traceback
 import weakref
 from pathlib import Path
 
 import lightning as L
-from lightning.pytorch.utilities import rank_zero_warn
+from lightning.pytorch.utilities import rank_zero_only, rank_zero_warn
 
-__all__ = ["EvalResults", "due", "guarded", "run_dir", "shared_results"]
+__all__ = ["EvalResults", "announce", "due", "guarded", "run_dir", "shared_results"]
+
+_log = logging.getLogger("callbacks")
+
+
+@rank_zero_only
+def announce(message: str) -> None:
+    """Say what an evaluation is doing, once (rank zero), through the logging tree: Hydra's
+    handler prints it and writes it to the run's log. (Lightning's `rank_zero_info` is also
+    echoed by Lightning's own console handler, so under Hydra every line came twice.)"""
+    _log.info(message)
 
 
 class EvalResults:

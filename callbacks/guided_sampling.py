@@ -17,12 +17,11 @@ from typing import Callable
 
 import lightning as L
 import torch
-from lightning.pytorch.utilities import rank_zero_info
 
 from effgrasp.energy import PhysicsEnergy
 from effgrasp.io.grasps import load_object, save_grasps
 
-from .common import due, guarded, run_dir, shared_results
+from .common import announce, due, guarded, run_dir, shared_results
 
 __all__ = ["GuidedSamplingCallback"]
 
@@ -96,7 +95,7 @@ class GuidedSamplingCallback(L.Callback):
         pl_module.eval()
         # One line per phase: with the defaults this takes tens of seconds after the
         # validation bar has finished, which otherwise reads as a hang.
-        rank_zero_info(f"[guided_sampling] epoch {trainer.current_epoch}: sampling {len(entries)} objects x "
+        announce(f"[guided_sampling] epoch {trainer.current_epoch}: sampling {len(entries)} objects x "
                        f"{self.grasps_per_object} grasps ({', '.join(self.variants)}, NFE {sampler.nfe})")
         started = time.perf_counter()
         for variant, guidance in self.variants.items():
@@ -127,5 +126,5 @@ class GuidedSamplingCallback(L.Callback):
             latest["trajectories"][variant] = trajs
         if was_training:
             pl_module.train()
-        rank_zero_info(f"[guided_sampling] epoch {trainer.current_epoch}: done in {time.perf_counter() - started:.0f} s")
+        announce(f"[guided_sampling] epoch {trainer.current_epoch}: done in {time.perf_counter() - started:.0f} s")
         self.latest = shared.samples = latest

@@ -15,9 +15,8 @@ from __future__ import annotations
 import time
 
 import lightning as L
-from lightning.pytorch.utilities import rank_zero_info
 
-from .common import guarded, shared_results
+from .common import announce, guarded, shared_results
 
 __all__ = ["SimulationEvalCallback"]
 
@@ -59,7 +58,7 @@ class SimulationEvalCallback(L.Callback):
             return
         protocol = SimProtocol(**self.protocol)
         results = {}
-        rank_zero_info(f"[sim_eval] epoch {trainer.current_epoch}: simulating {', '.join(samples['files'])} "
+        announce(f"[sim_eval] epoch {trainer.current_epoch}: simulating {', '.join(samples['files'])} "
                        f"({self.engine})")
         started = time.perf_counter()
         for variant, path in samples["files"].items():
@@ -78,7 +77,7 @@ class SimulationEvalCallback(L.Callback):
         for key in METRICS:
             if results[primary].get(key) is not None:
                 pl_module.log(f"val/{key}", float(results[primary][key]))
-        rank_zero_info(f"[sim_eval] epoch {trainer.current_epoch}: "
+        announce(f"[sim_eval] epoch {trainer.current_epoch}: "
                        + ", ".join(f"{v} Suc.6 {m['suc6']:.1f} %" for v, m in results.items())
                        + f" ({time.perf_counter() - started:.0f} s)")
         self.latest = shared.simulations = {"epoch": trainer.current_epoch, "engine": self.engine, "metrics": results}

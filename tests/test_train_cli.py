@@ -126,3 +126,20 @@ def test_the_last_evaluation_runs_when_max_steps_ends_the_run() -> None:
     assert due(trainer(1, 10, max_steps=10), 5)  # max_steps reached: the last validation
     assert not due(trainer(1, 10, max_steps=11), 5)
     assert due(trainer(1, 10, max_epochs=2), 5)
+
+
+def test_the_shipped_init_from_checkpoint_is_found_from_another_folder(tmp_path) -> None:
+    from omegaconf import open_dict
+
+    from effgrasp.cli.config import CONF_DIR
+    from effgrasp.cli.train import initialise_from
+
+    cfg = _compose("train", ["experiment=quickstart"], tmp_path)
+    with open_dict(cfg):
+        cfg.paths.root_dir = str(tmp_path)  # started in a folder with no checkpoints/
+    model = hydra.utils.instantiate(cfg.model)
+    assert initialise_from(cfg, model) == str(CONF_DIR.parent / cfg.init_from)
+    with open_dict(cfg):
+        cfg.init_from = "checkpoints/none.ckpt"
+    with pytest.raises(UserError, match=f"init_from={tmp_path}/checkpoints/none.ckpt: no such file"):
+        initialise_from(cfg, model)

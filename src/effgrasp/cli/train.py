@@ -117,7 +117,10 @@ def initialise_from(cfg: DictConfig, model) -> str | None:
         return None
     path = Path(str(source)).expanduser()
     if not path.is_absolute():
-        path = Path(cfg.paths.root_dir) / path
+        given = path
+        path = Path(cfg.paths.root_dir) / given
+        if not path.exists() and (CONF_DIR.parent / given).is_file():
+            path = CONF_DIR.parent / given  # a shipped checkpoints/... (experiment=quickstart) run from elsewhere
     if not path.is_file():
         raise UserError(f"init_from={path}: no such file (give a checkpoint whose weights start the run)")
     state = _checked_checkpoint(path, model, "init_from")["state_dict"]
