@@ -12,11 +12,13 @@ PYTEST_ARGS ?=
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
-$(STAMP): pyproject.toml
+# constraints.txt: the versions the release was tested with (a fresh install that took the
+# newest of every range once broke the embedded dataset: manifold3d 4).
+$(STAMP): pyproject.toml constraints.txt
 	@test -n "$(PYTHON_BOOT)" || { echo "error: python3.11 not found (pybullet ships wheels for 3.11 only)"; exit 1; }
 	@test -x $(PY) || $(PYTHON_BOOT) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
 	@touch $(STAMP)
 
 setup: $(STAMP)  ## create .venv and install effgrasp editable with its dev extra (fast when done)
