@@ -305,3 +305,13 @@ def test_empty_grasp_file_is_refused(tmp_path, cube, capsys) -> None:
     line = _refused(capsys, str(file), "--out", str(out), "--no-progress")
     assert str(file) in line and "no grasps" in line, line
     assert not out.exists()
+
+
+def test_the_table_shows_no_div_where_it_is_undefined() -> None:
+    from effgrasp.sim import iter_rows
+
+    rows = {"name": "mug", "n": 1, "suc6": 100.0, "suc1": 100.0, "pen_mm": 1.0, "div": 0.0, "div_objects": 0,
+            "errors": 0}
+    measured = {**rows, "name": "box", "div": 0.25, "div_objects": 1}
+    lines = list(iter_rows({**measured, "name": "ALL", "objects": [rows, measured]}))
+    assert lines[1].split()[5] == "-" and lines[2].split()[5] == "0.250" and lines[3].split()[5] == "0.250"

@@ -439,17 +439,23 @@ def _mm(value: float | None) -> str:
     return f"{value:>8.2f}" if value is not None else f"{'-':>8}"
 
 
+def _div(row: dict) -> str:
+    # Div needs two Suc.6 grasps of one object; with none such the JSON's 0.0 is not a
+    # measured spread, so the table shows "-" as it does for an unknown Pen.
+    return f"{row['div']:>8.3f}" if row.get("div_objects", 1) else f"{'-':>8}"
+
+
 def iter_rows(metrics: dict) -> Iterable[str]:
     """Lines of the human-readable summary table printed by `effgrasp-eval`."""
     yield f"{'object':<28} {'n':>6} {'Suc.6 %':>8} {'Suc.1 %':>8} {'Pen mm':>8} {'Div rad':>8} {'errors':>6}"
     for row in metrics["objects"]:
         yield (
             f"{row['name'][:28]:<28} {row['n']:>6d} {row['suc6']:>8.1f} {row['suc1']:>8.1f} "
-            f"{_mm(row['pen_mm'])} {row['div']:>8.3f} {row['errors']:>6d}"
+            f"{_mm(row['pen_mm'])} {_div(row)} {row['errors']:>6d}"
         )
     yield (
         f"{'ALL':<28} {metrics['n']:>6d} {metrics['suc6']:>8.1f} {metrics['suc1']:>8.1f} "
-        f"{_mm(metrics['pen_mm'])} {metrics['div']:>8.3f} {metrics['errors']:>6d}"
+        f"{_mm(metrics['pen_mm'])} {_div(metrics)} {metrics['errors']:>6d}"
     )
 
 
