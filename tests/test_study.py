@@ -200,3 +200,14 @@ def test_only_a_results_folder_feeds_the_results_page_beside_it(tmp_path, monkey
     assert page.read_text() == "# Results\n"
     cli._report(tmp_path / "results")
     assert "Study `main`" in page.read_text()
+
+
+def test_an_interrupted_study_says_how_to_resume(tmp_path, monkeypatch, capsys) -> None:
+    from effgrasp.cli import study as cli
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("effgrasp.study.run_study", interrupted)
+    assert cli.main(["main", "--results", str(tmp_path / "r"), "--logs", str(tmp_path / "l")]) == 130
+    assert "the same command resumes" in capsys.readouterr().err

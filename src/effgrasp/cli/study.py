@@ -127,6 +127,11 @@ def main(argv: list[str] | None = None) -> int:
             _report(Path(args.results))
     except USER_ERRORS as exc:
         fail("effgrasp-study", exc)
+    except KeyboardInterrupt:
+        # A cell's record is written last, so an interrupted cell is simply not finished.
+        print("\neffgrasp-study: interrupted; finished cells are kept, and the same command resumes",
+              file=sys.stderr, flush=True)
+        return 130
     return 0
 
 
