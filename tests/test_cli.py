@@ -70,6 +70,7 @@ def test_resume_with_ckpt_path_last(tmp_path, data_root, trained) -> None:
      (("ckpt_path=last",), "no last.ckpt under"),
      (("model=ddpm", "sampler=ddpm", "init_from=CKPT"), "init_from=.* holds a 'flow' model but model=ddpm"),
      (("init_from=/no/such.ckpt",), "init_from=/no/such.ckpt: no such file"),
+     (("trainer.max_epochs=abc",), "trainer.max_epochs must be a whole number, got 'abc'"),
      *([(("trainer=gpu",), "torch sees no CUDA GPU here.*use trainer=cpu")] if not torch.cuda.is_available() else [])],
 )
 def test_train_problems_are_one_clear_error(tmp_path, data_root, trained, extra, match) -> None:

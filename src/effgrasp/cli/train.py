@@ -132,6 +132,16 @@ def initialise_from(cfg: DictConfig, model) -> str | None:
     return str(path)
 
 
+def _check_trainer_limits(cfg: DictConfig) -> None:
+    """trainer.max_epochs / max_steps must be whole numbers (or null): Lightning takes
+    `max_epochs=abc` and fails with a bare AssertionError inside the fit loop."""
+    trainer = cfg.get("trainer") or {}
+    for key in ("max_epochs", "max_steps", "check_val_every_n_epoch"):
+        value = trainer.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+            raise UserError(f"trainer.{key} must be a whole number, got {value!r}")
+
+
 def _check_guidance(cfg: DictConfig, model) -> None:
     """Refuse, before training, a guidance the model's evaluation sampler cannot use: a
     DDPM follows gradients (DGA), it has no velocity for the energy field to steer."""
@@ -166,6 +176,7 @@ def train(cfg: DictConfig) -> dict:
     try:
         datamodule = hydra.utils.instantiate(cfg.data)
         datamodule.check_files()
+        _check_trainer_limits(cfg)
         model = hydra.utils.instantiate(cfg.model)
         _check_guidance(cfg, model)
         ckpt_path = resolve_checkpoint(cfg, model)
