@@ -39,12 +39,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     synth = sub.add_parser("synth", help="build (or resume) the synthetic dataset")
     synth.add_argument("--out", required=True, help="dataset folder (resumes an interrupted build there)")
-    synth.add_argument("--preset", choices=("full", "mini"), default="full")
+    synth.add_argument("--preset", choices=("full", "mini"), default="full",
+                       help="full: the 300 objects of the shipped dataset (a long build, resumable); mini: 4 objects (~30 s) "
+                            "(default full)")
     for name, kind in (("objects", int), ("grasps-per-object", int), ("eval-grasps-per-object", int),
                        ("workers", int), ("seed", int), ("steps", int), ("batch", int), ("max-attempts", int)):
         synth.add_argument(f"--{name}", type=kind, default=None, help="override the preset's value")
-    synth.add_argument("--require", choices=("suc6", "suc1"), default=None)
-    synth.add_argument("--no-progress", action="store_true")
+    synth.add_argument("--require", choices=("suc6", "suc1"), default=None,
+                       help="the simulated verdict a grasp needs to be kept (default: the preset's)")
+    synth.add_argument("--no-progress", action="store_true", help="no progress bar")
     synth.add_argument("--assemble-only", action="store_true",
                        help="write the dataset files from the shards built so far (a partial build), build nothing")
     inspect = sub.add_parser("inspect", help="counts, splits, yield and a per-family table")
@@ -53,8 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     verify = sub.add_parser("verify", help="re-simulate every grasp of a synthetic dataset under today's protocol "
                                            "(resumable); --apply keeps what is still valid")
     verify.add_argument("dir")
-    verify.add_argument("--engine", choices=("pybullet", "mujoco", "both"), default="both")
-    verify.add_argument("--workers", type=int, default=2)
+    verify.add_argument("--engine", choices=("pybullet", "mujoco", "both"), default="both",
+                        help="simulator(s) that re-judge every grasp (default both)")
+    verify.add_argument("--workers", type=int, default=2, help="simulation processes (default 2)")
     verify.add_argument("--chunk", type=int, default=480, help="grasps per resumable chunk")
     verify.add_argument("--work-dir", default=None, help="chunk results (default logs/reverify/<dir name>)")
     verify.add_argument("--apply", action="store_true",
@@ -63,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="with --apply: comma-separated engines whose verdict decides (default: all run); "
                              "an engine not run now decides by the verdicts an earlier re-verification stored")
     verify.add_argument("--json", default=None, help="also write the report here")
-    verify.add_argument("--no-progress", action="store_true")
+    verify.add_argument("--no-progress", action="store_true", help="no progress bar")
     mesh = sub.add_parser("mesh", help="check a mesh before use: extents, closed or not, the repair, volume, "
                                        "proxy-to-source distance")
     mesh.add_argument("mesh", help="mesh file (.obj, .stl, .ply, .glb, .gltf, .off)")
