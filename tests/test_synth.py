@@ -282,3 +282,18 @@ def test_regions_follow_each_hand_model():
     ra, rb = hand_regions(a), hand_regions(b)
     assert int(ra.pad_index.max()) < 1024 and ra.point_finger.shape == (1024,)
     assert rb.point_finger.shape == (2048,)
+
+
+@pytest.mark.parametrize("option,value", [("--max-attempts", "0"), ("--batch", "0"), ("--workers", "0"),
+                                          ("--steps", "-1"), ("--objects", "2"), ("--grasps-per-object", "0"),
+                                          ("--seed", "-1")])
+def test_synth_refuses_bad_numbers_before_creating_anything(tmp_path, capsys, option, value):
+    """Bug: --max-attempts 0 built an empty dataset, --batch 0 became 1, --workers 0 was
+    accepted, and --steps -1 failed (as 'steps') after the folder and objects.json existed."""
+    from effgrasp.cli.data import main as data_main
+
+    out = tmp_path / "new"
+    assert data_main(["synth", "--out", str(out), "--preset", "mini", option, value, "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("effgrasp-data: error: ") and f"{option} must be" in err[0]
+    assert value in err[0] and not out.exists()

@@ -74,3 +74,13 @@ def test_family_filters_hold_families_out() -> None:
     with pytest.raises(ConfigError, match="unknown family 'mugs'"):
         SyntheticDataModule(num_points=64, families=["mugs"]).setup()
 
+
+
+def test_family_table_sums_to_the_grasps(manifest: dict) -> None:
+    """`verify --apply` once left the per-family rows at the pre-apply counts (10,560 for
+    9,698 grasps); fixed in the data by `effgrasp.synth.reverify.refresh_family_table`."""
+    records = read_dga_grasps(ROOT / "synthetic_shadowhand.pt")
+    recipes = json.loads((ROOT / "objects.json").read_text())
+    by_family = Counter(recipes[n]["family"] for n in records.object_names)
+    assert {f: r["verified"] for f, r in manifest["per_family"].items()} == dict(by_family)
+    assert sum(r["verified"] for r in manifest["per_family"].values()) == manifest["yield"]["verified"]

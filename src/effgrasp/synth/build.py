@@ -9,7 +9,8 @@ Layout of a dataset folder (`data/synthetic/` ships with the project):
   simulation verdict (`suc6`, `suc1`, `directions`, `displacement_m`, `pen_mm`);
 - `grasp.json`: `_train_split`, `_val_split`, `_test_split`, `_all_split`;
 - `manifest.json`: how it was built (command, seed, code version, counts, yield, time);
-- `shards/{name}.pt`: one finished object each, so an interrupted build resumes.
+- `shards/{name}.pt`: one finished object each (with the settings that made it), so an
+  interrupted build resumes; a resume with other settings is refused (`check_resume`).
 
 Building one object: `synthesize` (initialise, optimise, squeeze, geometric filter) in
 rounds until `grasps_per_object` grasps pass the simulation (Suc.6 by default) with
@@ -34,7 +35,8 @@ import torch
 from ..atomic import atomic_write_bytes
 from ..io.dga import write_dga_grasps, write_split_json
 
-__all__ = ["GRASP_FILE", "PRESETS", "BuildConfig", "assemble", "build_dataset", "build_object", "plan_objects", "target_grasps"]
+__all__ = ["GRASP_FILE", "PRESETS", "SHAPING_SETTINGS", "BuildConfig", "assemble", "build_dataset", "build_object",
+           "check_resume", "plan_objects", "shaping_settings", "target_grasps"]
 
 GRASP_FILE = "synthetic_shadowhand.pt"
 
@@ -72,14 +74,42 @@ class BuildConfig:
     n_surface_points: int = 2048
 
     def __post_init__(self) -> None:
-        if self.objects < 3:
-            raise ValueError(f"objects must be >= 3 (one per split), got {self.objects}")
-        if self.grasps_per_object < 1 or self.eval_grasps_per_object < 1:
-            raise ValueError("grasps_per_object and eval_grasps_per_object must be >= 1")
+        """Check every setting before anything is built or written (messages name the
+        `effgrasp-data synth` option)."""
+        least = {"objects": (3, "one object per split"), "grasps_per_object": (1, ""),
+                 "eval_grasps_per_object": (1, ""), "seed": (0, ""), "steps": (0, ""), "batch": (1, ""),
+                 "max_attempts": (1, ""), "workers": (1, ""), "n_surface_points": (1, "")}
+        for field, (low, why) in least.items():
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"{_option(field)} must be an integer >= {low}{f' ({why})' if why else ''}, "
+                                 f"got {value!r}")
         if self.require not in ("suc6", "suc1"):
-            raise ValueError(f"require must be 'suc6' or 'suc1', got {self.require!r}")
-        if abs(sum(self.split_fractions) - 1.0) > 1e-6:
-            raise ValueError(f"split_fractions must sum to 1, got {self.split_fractions}")
+            raise ValueError(f"--require must be 'suc6' or 'suc1', got {self.require!r}")
+        if not self.max_pen_mm > 0:
+            raise ValueError(f"max_pen_mm must be > 0, got {self.max_pen_mm!r}")
+        if (len(self.split_fractions) != 3 or any(not f >= 0 for f in self.split_fractions)
+                or abs(sum(self.split_fractions) - 1.0) > 1e-6):
+            raise ValueError(f"split_fractions must be 3 fractions >= 0 summing to 1, got {self.split_fractions}")
+
+
+# The settings that shape the data (all but `workers`): a resumed build must match them.
+SHAPING_SETTINGS = ("objects", "grasps_per_object", "eval_grasps_per_object", "seed", "steps", "batch",
+                    "max_attempts", "require", "max_pen_mm", "split_fractions", "n_surface_points")
+_OPTIONS = {"objects", "grasps_per_object", "eval_grasps_per_object", "seed", "steps", "batch", "max_attempts",
+            "require", "workers"}
+
+
+def _option(field: str) -> str:
+    """The `effgrasp-data synth` option of a setting (`--steps`), or the setting's name
+    where only a preset sets it (`split_fractions`)."""
+    return "--" + field.replace("_", "-") if field in _OPTIONS else field
+
+
+def shaping_settings(config: BuildConfig) -> dict:
+    """The settings of `config` that shape the data, JSON-safe (as the manifest records them)."""
+    values = asdict(config)
+    return {k: (list(values[k]) if isinstance(values[k], tuple) else values[k]) for k in SHAPING_SETTINGS}
 
 
 PRESETS = {
@@ -184,10 +214,64 @@ def _build_one(args: tuple[str, dict, dict, str]) -> str:
     torch.set_num_threads(1)  # one object per process: processes, not threads, use the cores
     config = BuildConfig(**{**config_dict, "split_fractions": tuple(config_dict["split_fractions"])})
     result = build_object(name, recipe, config)
+    result["config"] = shaping_settings(config)  # a resumed build is checked against it
     buffer = io.BytesIO()
     torch.save(result, buffer)
     atomic_write_bytes(_shard_path(Path(out), name), buffer.getvalue())
     return name
+
+
+def _plan_difference(existing: dict, recipes: dict) -> str:
+    """What differs between two object plans, in terms of the settings that make them."""
+    if set(existing) != set(recipes):
+        return f"the objects (--objects: {len(existing)} planned there, {len(recipes)} now)"
+    if any(existing[n].get("seed") != recipes[n]["seed"] for n in recipes):
+        return "the object seeds (--seed)"
+    if any(existing[n].get("split") != recipes[n]["split"] for n in recipes):
+        return "the splits (split_fractions, set by --preset; or --seed)"
+    return "the object recipes"
+
+
+def check_resume(out: Path, config: BuildConfig) -> dict:
+    """Refuse to resume or re-assemble the build in `out` with settings other than those
+    it was made with; returns the object plan of `config`.
+
+    Every setting that shapes the data (`SHAPING_SETTINGS`) is compared with those the
+    manifest and each shard record, then the object plan with `objects.json`. `workers`
+    may change.
+
+    Raises:
+        ValueError: one line naming each differing setting with both values.
+    """
+    out = Path(out)
+    recipes = plan_objects(config)
+    now = shaping_settings(config)
+    recorded: list[tuple[str, dict]] = []
+    manifest_path = out / "manifest.json"
+    if manifest_path.is_file():
+        recorded.append((str(manifest_path), json.loads(manifest_path.read_text()).get("config") or {}))
+    for shard in sorted((out / "shards").glob("*.pt")):
+        settings = torch.load(shard, map_location="cpu", weights_only=False).get("config")
+        if settings is not None:
+            recorded.append((str(shard), settings))
+    for where, settings in recorded:
+        differ = [k for k in SHAPING_SETTINGS if k in settings and
+                  (list(settings[k]) if isinstance(settings[k], (list, tuple)) else settings[k]) != now[k]]
+        if differ:
+            there = ", ".join(f"{_option(k)} ({settings[k]!r} there, {now[k]!r} now)" for k in differ)
+            flags = " ".join(f"{_option(k)} {settings[k]}" for k in differ if k in _OPTIONS)
+            same = f" ({flags}{', and its --preset' if len(flags.split()) != 2 * len(differ) else ''})" if flags else \
+                " (its --preset)"
+            raise ValueError(f"{out}: holds a build made with other settings ({where}): {there}; "
+                             f"use another --out, or resume with the settings it was made with{same}")
+    plan_path = out / "objects.json"
+    if plan_path.is_file():
+        existing = json.loads(plan_path.read_text())
+        if existing != recipes:
+            raise ValueError(f"{plan_path}: this folder holds a build with other settings "
+                             f"({_plan_difference(existing, recipes)} differ); use another --out, "
+                             f"or resume with the settings it was made with")
+    return recipes
 
 
 def build_dataset(out: str | Path, config: BuildConfig, progress: bool = True, command: str | None = None) -> dict:
@@ -199,15 +283,10 @@ def build_dataset(out: str | Path, config: BuildConfig, progress: bool = True, c
     from tqdm.auto import tqdm
 
     out = Path(out)
+    recipes = check_resume(out, config)  # before anything is created
     out.mkdir(parents=True, exist_ok=True)
-    recipes = plan_objects(config)
     plan_path = out / "objects.json"
-    if plan_path.is_file():
-        existing = json.loads(plan_path.read_text())
-        if existing != recipes:
-            raise ValueError(f"{plan_path}: this folder holds a build with other settings (objects/seed); "
-                             f"use another --out or delete the folder")
-    else:
+    if not plan_path.is_file():
         atomic_write_bytes(plan_path, (json.dumps(recipes, indent=1) + "\n").encode())
     pending = [n for n in recipes if not _shard_path(out, n).is_file()]
     start = time.perf_counter()
@@ -228,19 +307,103 @@ def build_dataset(out: str | Path, config: BuildConfig, progress: bool = True, c
     return assemble(out, config, build_seconds=time.perf_counter() - start, command=command)
 
 
+_GEOMETRY_FIELDS = ("rotations", "joint_positions", "translations", "object_name", "scale")
+
+
+def _reapply_reverification(out: Path, prior: dict, recipes: dict, shards: dict[str, dict]) -> tuple[dict, list[str]]:
+    """The grasps of a re-verified dataset (``verify --apply``) that assembly keeps.
+
+    For each object the recorded re-verification covered (``reverified.objects_verified``;
+    older manifests: every object when the build was complete, else those in the grasp
+    file), a shard grasp is kept only if the current grasp file still holds it (same
+    object, state within 1e-4), with that file's metadata (its ``reverified`` verdicts).
+    Objects built after it keep their build verdicts; their names are returned.
+
+    Returns:
+        ({name: [(shard row, metadata or None)]}, names of objects not re-verified).
+
+    Raises:
+        ValueError: the grasp file is missing, or holds a grasp no shard has (the shards
+            changed since the re-verification).
+    """
+    from ..io.dga import read_dga_grasps
+
+    grasp_path = out / GRASP_FILE
+    if not grasp_path.is_file():
+        raise ValueError(f"{out / 'manifest.json'}: records a re-verification (verify --apply) but {grasp_path} is "
+                         f"missing, so it cannot be re-applied; restore the file or build into another --out")
+    reverified = prior["reverified"]
+    records = read_dga_grasps(grasp_path)
+    metadata = torch.load(grasp_path, map_location="cpu", weights_only=False)["metadata"]
+    in_file: dict[str, list[int]] = {}
+    for i, name in enumerate(records.object_names):
+        in_file.setdefault(name, []).append(i)
+    covered = reverified.get("objects_verified")
+    if covered is None:
+        covered = recipes if prior.get("complete") else in_file
+    covered = set(covered)
+    chosen: dict[str, list] = {}
+    not_reverified = []
+    for name, shard in shards.items():
+        if name not in covered:
+            chosen[name] = [(k, None) for k in range(len(shard["states"]))]
+            if len(shard["states"]):
+                not_reverified.append(name)
+            continue
+        rows = in_file.get(name, [])
+        used: set[int] = set()
+        chosen[name] = []
+        for k, state in enumerate(shard["states"]):
+            for i in rows:
+                if i not in used and float((records.states[i] - state).abs().max()) < 1e-4:
+                    used.add(i)
+                    chosen[name].append((k, {f: v for f, v in metadata[i].items() if f not in _GEOMETRY_FIELDS}))
+                    break
+        if len(used) != len(rows):
+            raise ValueError(f"{grasp_path}: {len(rows) - len(used)} grasps of {name} are in no shard "
+                             f"({_shard_path(out, name)} changed since verify --apply); refusing to re-assemble "
+                             f"over the re-verified file")
+    for name in in_file:
+        if name not in shards:
+            raise ValueError(f"{grasp_path}: holds grasps of {name}, which has no shard; refusing to re-assemble "
+                             f"over the re-verified file")
+    return chosen, sorted(not_reverified)
+
+
 def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command: str | None = None) -> dict:
-    """Join the shards into the DGA-layout grasp file, the split file and the manifest."""
+    """Join the shards into the DGA-layout grasp file, the split file and the manifest.
+
+    A dataset re-verified with ``verify --apply`` stays re-verified: its recorded filter is
+    re-applied (`_reapply_reverification`), so re-running ``synth`` or ``--assemble-only``
+    never brings dropped grasps back; objects built after the re-verification are listed
+    in the manifest's ``reverified.objects_not_reverified`` (run ``verify --apply`` again).
+
+    Raises:
+        ValueError: `config` differs from the settings the build was made with
+            (`check_resume`), or a re-verification cannot be re-applied.
+    """
+    out = Path(out)
+    check_resume(out, config)
     recipes = json.loads((out / "objects.json").read_text())
-    states, names, extras, stats = [], [], [], {}
-    for name, recipe in recipes.items():
-        if not _shard_path(out, name).is_file():
-            continue  # not built yet: a partial build assembles what it has
-        shard = torch.load(_shard_path(out, name), map_location="cpu", weights_only=False)
-        stats[name] = shard["stats"]
-        for state, sim in zip(shard["states"], shard["sim"]):
-            states.append(state)
+    manifest_path = out / "manifest.json"
+    prior = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
+    shards = {}
+    for name in recipes:
+        if _shard_path(out, name).is_file():  # else not built yet: a partial build assembles what it has
+            shards[name] = torch.load(_shard_path(out, name), map_location="cpu", weights_only=False)
+    stats = {name: shard["stats"] for name, shard in shards.items()}
+    not_reverified: list[str] = []
+    if isinstance(prior.get("reverified"), dict):
+        chosen, not_reverified = _reapply_reverification(out, prior, recipes, shards)
+    else:
+        chosen = {name: [(k, None) for k in range(len(shard["states"]))] for name, shard in shards.items()}
+    states, names, extras = [], [], []
+    for name, shard in shards.items():
+        for k, meta in chosen[name]:
+            states.append(shard["states"][k])
             names.append(name)
-            extras.append(sim)
+            extras.append(meta if meta is not None else shard["sim"][k])
+    kept = {name: len(chosen[name]) for name in shards}
     splits = {s: [n for n, r in recipes.items() if r["split"] == s and n in stats] for s in ("train", "val", "test")}
     all_states = torch.stack(states) if states else torch.zeros(0, 33)
     from ..hand.model import _cached_gymnasium_description
@@ -251,12 +414,12 @@ def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command
                      extra_fields=extras)
     write_split_json(out / "grasp.json", splits)
     optimised = sum(s["optimised"] for s in stats.values())
-    verified = sum(s["verified"] for s in stats.values())
+    verified = len(names)
     per_family: dict[str, dict] = {}
     for name, s in stats.items():
         fam = per_family.setdefault(recipes[name]["family"], {"objects": 0, "verified": 0, "optimised": 0})
         fam["objects"] += 1
-        fam["verified"] += s["verified"]
+        fam["verified"] += kept[name]
         fam["optimised"] += s["optimised"]
     short = sorted(n for n, s in stats.items() if s["verified"] < s["target"])
     manifest = {
@@ -269,7 +432,7 @@ def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command
         "code_version": _code_version(),
         "hand": hand,
         "counts": {"objects": len(stats), **{s: len(v) for s, v in splits.items()}, "grasps": len(names),
-                   "grasps_per_split": {s: sum(stats[n]["verified"] for n in v) for s, v in splits.items()}},
+                   "grasps_per_split": {s: sum(kept[n] for n in v) for s, v in splits.items()}},
         "yield": {"optimised": optimised, "verified": verified, "verified_per_optimised": verified / max(1, optimised),
                   "geometric_accepted": sum(s["geometric_accepted"] for s in stats.values()),
                   "simulated": sum(s["simulated"] for s in stats.values())},
@@ -279,6 +442,10 @@ def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command
         "object_seconds_total": sum(s["seconds"] for s in stats.values()),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+    if isinstance(prior.get("reverified"), dict):
+        manifest["reverified"] = {k: v for k, v in prior["reverified"].items() if k != "objects_not_reverified"}
+        if not_reverified:
+            manifest["reverified"]["objects_not_reverified"] = not_reverified
     atomic_write_bytes(out / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
     return manifest
 

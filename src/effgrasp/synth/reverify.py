@@ -5,13 +5,18 @@
 
 The dataset's grasps were verified when it was built (``metadata[i]["suc6"]``, Pen under
 ``max_pen_mm``). When the evaluator changes, this simulates every grasp again in chunks;
-each chunk's verdicts are written to ``<work_dir>/<key>/chunk_NNN.json`` (``key``: a hash
-of the protocol, the engines and the grasps), so an interrupted run resumes where it
-stopped. The report says how many grasps each engine still passes, which changed, and
+each chunk's verdicts are written to ``<work_dir>/<key>/chunk_<size>_NNN.json`` (``key``: a
+hash of the protocol, the engines' model revisions and the grasps) with the grasp indices
+they belong to, so an interrupted run resumes where it stopped. Cached verdicts are
+reused by grasp index, never by chunk number: a rerun with another ``--chunk`` reuses
+them correctly, and a chunk file whose key, indices or rows do not fit is ignored. The report says how many grasps each engine still passes, which changed, and
 why (the first direction that failed, or the settle step). ``--apply`` keeps the grasps
 that are *valid* in every engine run (Suc.6 and Pen under ``max_pen_mm``), records the new
 verdicts in each kept grasp's metadata (``reverified``), and rewrites the grasp file and
-the manifest atomically; the recipes, splits and point clouds are untouched.
+the manifest atomically (counts, yield and the per-family table follow the kept grasps);
+the recipes, splits, point clouds and shards are untouched. Re-assembling the dataset
+from its shards later (``synth`` again, ``--assemble-only``) re-applies this filter
+(see ``effgrasp.synth.build.assemble``).
 
 When one engine's scene model changes (its `sim.engines.REVISIONS` entry), re-run that
 engine alone and let the other's stored verdicts decide, e.g.
@@ -32,7 +37,7 @@ import torch
 
 from effgrasp.atomic import atomic_write_json
 
-__all__ = ["apply_reverification", "reverify"]
+__all__ = ["apply_reverification", "refresh_family_table", "reverify"]
 
 GRASP_FILE = "synthetic_shadowhand.pt"
 
@@ -51,6 +56,41 @@ def _grasps(root: Path) -> tuple[torch.Tensor, list[str], list[dict], list[dict]
             entries[e.name] = dict(name=e.name, mesh_path=e.mesh_path, scale=e.scale,
                                    **({"recipe": e.recipe} if e.recipe else {}))
     return records.states, list(records.object_names), metadata, [entries[n] for n in sorted(entries)]
+
+
+def _cache_key(states: torch.Tensor, names) -> str:
+    """Hash of the grasps, the protocol and the engines' model revisions: verdicts under
+    another key (other grasps, protocol or scene model) are never reused."""
+    from effgrasp.sim import SimProtocol
+    from effgrasp.sim.engines import REVISIONS
+
+    h = hashlib.sha256()
+    h.update(states.numpy().tobytes())
+    h.update(json.dumps([SimProtocol().to_dict(), list(names), [REVISIONS[e] for e in names]], sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
+def _cached_rows(work: Path, key: str, n: int, names) -> dict[int, dict]:
+    """Verdicts stored by earlier runs under ``work`` (any chunk size), by grasp index.
+
+    A chunk file counts only if it holds ``key``, as many distinct in-range indices as
+    rows, and a verdict of every engine in each row; anything else is ignored (recomputed).
+    """
+    cached: dict[int, dict] = {}
+    for path in sorted(work.glob("chunk_*.json")):
+        try:
+            stored = json.loads(path.read_text())
+            indices, rows = stored["indices"], stored["rows"]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if (stored.get("key") != key or not isinstance(indices, list) or not isinstance(rows, list)
+                or len(indices) != len(rows) or len(set(indices)) != len(indices)
+                or not all(isinstance(i, int) and 0 <= i < n for i in indices)
+                or not all(isinstance(r, dict) and "pen_mm" in r and all(isinstance(r.get(e), dict) for e in names)
+                           for r in rows)):
+            continue
+        cached.update(zip(indices, rows))
+    return cached
 
 
 def _failure_reason(verdict: dict) -> str:
@@ -85,10 +125,12 @@ def reverify(root: str | Path, engine: str = "both", workers: int = 2, chunk: in
 
     from effgrasp.sim import SimProtocol, evaluate
     from effgrasp.sim.agreement import compare
-    from effgrasp.sim.engines import ENGINES
     from effgrasp.sim.engines import engine_names
     from effgrasp.sim.metrics import VALID_PEN_MM
 
+    for option, value in (("--chunk", chunk), ("--workers", workers)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{option} must be an integer >= 1, got {value!r}")
     root = Path(root)
     names = engine_names(engine)
     states, object_names, metadata, objects = _grasps(root)
@@ -96,40 +138,37 @@ def reverify(root: str | Path, engine: str = "both", workers: int = 2, chunk: in
     object_index = torch.tensor([index_of[n] for n in object_names])
     manifest = json.loads((root / "manifest.json").read_text())
     max_pen = float(manifest.get("config", {}).get("max_pen_mm", VALID_PEN_MM))
-    h = hashlib.sha256()
-    h.update(states.numpy().tobytes())
-    from effgrasp.sim.engines import REVISIONS
-
-    # The engines' model revisions: chunks an older scene model simulated are not reused.
-    h.update(json.dumps([SimProtocol().to_dict(), list(names), [REVISIONS[e] for e in names]], sort_keys=True).encode())
-    key = h.hexdigest()[:16]
+    key = _cache_key(states, names)
     work = Path(work_dir) if work_dir else Path("logs") / "reverify" / root.name
     work = work / key
     n = len(states)
     order = np.argsort(object_index.numpy(), kind="stable")  # chunks hold few objects
     chunks = [order[i : i + chunk] for i in range(0, n, chunk)]
-    verdicts: list[dict | None] = [None] * n
+    cached = _cached_rows(work, key, n, names)
+    verdicts: list[dict | None] = [cached.get(i) for i in range(n)]
     start = time.perf_counter()
     bar = tqdm(total=n, desc="re-verifying", unit="grasp", disable=not progress)
     for c, sel in enumerate(chunks):
-        path = work / f"chunk_{c:03d}.json"
-        if path.is_file():
-            rows = json.loads(path.read_text())["rows"]
-        else:
-            data = {"format": "effgrasp.grasps/1", "states": states[sel], "object_index": object_index[sel],
+        missing = [i for i in sel.tolist() if verdicts[i] is None]
+        if missing:
+            data = {"format": "effgrasp.grasps/1", "states": states[missing], "object_index": object_index[missing],
                     "objects": objects, "meta": {}}
             m = evaluate(data, workers=workers, per_grasp=True, progress=False, engine=engine)
-            rows = []
-            for r in m["per_grasp"]:
+            if len(m["per_grasp"]) != len(missing):
+                raise RuntimeError(f"the simulator returned {len(m['per_grasp'])} verdicts for {len(missing)} grasps")
+            for i, r in zip(missing, m["per_grasp"]):
                 per_engine = r.get("engines") or {names[0]: r}
-                rows.append({"pen_mm": r["pen_mm"], **{
+                verdicts[i] = {"pen_mm": r["pen_mm"], **{
                     e: {"suc6": bool(v["suc6"]), "suc1": bool(v["suc1"]), "directions": v["directions"],
-                        "error": v.get("error")} for e, v in per_engine.items()}})
-            atomic_write_json(path, {"key": key, "indices": sel.tolist(), "rows": rows})
-        for i, r in zip(sel.tolist(), rows):
-            verdicts[i] = r
+                        "error": v.get("error")} for e, v in per_engine.items()}}
+            # The whole chunk (cached rows too), so the file stands on its own; named by
+            # chunk size and number, so another --chunk never overwrites it.
+            atomic_write_json(work / f"chunk_{chunk}_{c:03d}.json",
+                              {"key": key, "indices": sel.tolist(), "rows": [verdicts[i] for i in sel.tolist()]})
         bar.update(len(sel))
     bar.close()
+    if any(v is None for v in verdicts):  # cannot happen: every index is in one chunk
+        raise RuntimeError("re-verification left grasps without a verdict")
     seconds = time.perf_counter() - start
     recipes = json.loads((root / "objects.json").read_text())
     pen = np.array([np.inf if v["pen_mm"] is None else v["pen_mm"] for v in verdicts])
@@ -185,12 +224,17 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
     from effgrasp.sim.engines import ENGINES
 
     root = Path(root)
-    verdicts = json.loads(Path(report["per_grasp_file"]).read_text())["rows"]
+    merged = json.loads(Path(report["per_grasp_file"]).read_text())
+    verdicts = merged["rows"]
     data = torch.load(root / GRASP_FILE, map_location="cpu", weights_only=False)
     records = read_dga_grasps(root / GRASP_FILE)
     if len(verdicts) != len(records):
         raise ValueError(f"{report['per_grasp_file']}: {len(verdicts)} verdicts for {len(records)} grasps; re-run verify")
     names = report["engines"]
+    if merged.get("key") != report["key"] or _cache_key(records.states, names) != report["key"]:
+        raise ValueError(f"{report['per_grasp_file']}: verdicts of key {merged.get('key')}, but {root / GRASP_FILE} "
+                         f"under today's protocol has key {_cache_key(records.states, names)} (the grasps or the "
+                         f"protocol changed since); re-run verify")
     rule_engines = list(keep_engines or names)
     stored = [dict(m.get("reverified") or {}) for m in data["metadata"]]
     # engines whose verdict every grasp stores from an earlier re-verification
@@ -221,9 +265,6 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
         entry["reverified"] = {**stored[i], "key": report["key"], "keys": keys, "pen_mm": verdicts[i]["pen_mm"],
                                **{e: bool(verdicts[i][e]["suc6"]) for e in names}}
         extras.append(entry)
-    info = dict(data["info"])
-    write_dga_grasps(root / GRASP_FILE, records.states[keep], [records.object_names[i] for i in keep], 1.0,
-                     info=info, extra_fields=extras)
     manifest = json.loads((root / "manifest.json").read_text())
     counts = Counter(records.object_names[i] for i in keep)
     recipes = json.loads((root / "objects.json").read_text())
@@ -235,12 +276,15 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
                             [suc6(i, engines[1]) for i in range(len(verdicts))], names=tuple(engines))
     valid_every = sum(valid(i, engines) for i in range(len(verdicts)))
     previous = manifest.get("reverified")
+    covered_before = []
     if isinstance(previous, dict):
-        previous = {k: v for k, v in previous.items() if k != "previous"}
+        covered_before = previous.get("objects_verified") or []
+        previous = {k: v for k, v in previous.items() if k not in ("previous", "objects_verified")}
     manifest["counts"]["grasps"] = len(keep)
     manifest["counts"]["grasps_per_split"] = {s: sum(counts[n] for n in v) for s, v in splits.items()}
     manifest["yield"]["verified"] = len(keep)
     manifest["yield"]["verified_per_optimised"] = len(keep) / max(1, manifest["yield"]["optimised"])
+    manifest["per_family"] = _family_table(manifest.get("per_family") or {}, counts, recipes, root / "manifest.json")
     manifest["reverified"] = {
         "engines": engines, "run_now": names, "protocol": report["protocol"], "key": report["key"],
         "before": len(records), "kept": len(keep), "dropped": len(records) - len(keep),
@@ -249,8 +293,60 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
         "agreement": agreement,
         "changed": {e: {k: report[e][k] for k in ("changed", "changed_reasons", "changed_by_family")} for e in names},
         "objects_without_grasps": sorted(n for n in recipes if counts[n] == 0),
+        # the objects this filter covered (their shards' other grasps were dropped):
+        # re-assembly from the shards re-applies it to these (build.assemble)
+        "objects_verified": sorted(set(records.object_names) | set(covered_before)),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "previous": previous,
     }
+    # Both files only now that everything is computed (a refusal leaves the dataset as it was).
+    write_dga_grasps(root / GRASP_FILE, records.states[keep], [records.object_names[i] for i in keep], 1.0,
+                     info=dict(data["info"]), extra_fields=extras)
+    atomic_write_bytes(root / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
+    return manifest
+
+
+def _family_table(table: dict, counts: Counter, recipes: dict, where: Path) -> dict:
+    """``table`` (the manifest's ``per_family``) with ``verified`` recounted from the grasps
+    per object in ``counts``; ``objects`` and ``optimised`` (what the build did) kept."""
+    verified = Counter()
+    for name, k in counts.items():
+        verified[recipes[name]["family"]] += k
+    unknown = sorted(set(verified) - set(table))
+    if unknown:
+        raise ValueError(f"{where}: per_family has no row for {', '.join(unknown)}, which the grasp file holds; "
+                         f"the manifest does not describe this dataset")
+    return {fam: {**row, "verified": int(verified[fam])} for fam, row in table.items()}
+
+
+def refresh_family_table(root: str | Path) -> dict:
+    """Recount the manifest's per-family ``verified`` column from the grasp file, changing
+    nothing else: the grasp file, recipes and splits are only read, and the manifest is
+    rewritten atomically. For datasets re-verified before ``--apply`` kept that table
+    in step with the grasps (data/synthetic was one)::
+
+        python -c "from effgrasp.synth.reverify import refresh_family_table as f; f('data/synthetic')"
+
+    Returns:
+        The new manifest.
+
+    Raises:
+        ValueError: ``yield.verified`` or ``counts.grasps`` differ from the grasp file
+            (the manifest is not this dataset's), or a family of the grasps has no row.
+    """
+    from effgrasp.atomic import atomic_write_bytes
+    from effgrasp.io.dga import read_dga_grasps
+
+    root = Path(root)
+    records = read_dga_grasps(root / GRASP_FILE)
+    manifest = json.loads((root / "manifest.json").read_text())
+    recipes = json.loads((root / "objects.json").read_text())
+    n = len(records)
+    for field, value in (("counts.grasps", manifest["counts"]["grasps"]), ("yield.verified", manifest["yield"]["verified"])):
+        if value != n:
+            raise ValueError(f"{root / 'manifest.json'}: {field} is {value} but {root / GRASP_FILE} holds {n} grasps; "
+                             f"refusing to recount the family table of a manifest that is not this file's")
+    manifest["per_family"] = _family_table(manifest.get("per_family") or {}, Counter(records.object_names), recipes,
+                                           root / "manifest.json")
     atomic_write_bytes(root / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
     return manifest
