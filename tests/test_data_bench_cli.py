@@ -41,9 +41,10 @@ def test_dataset_outputs_that_would_destroy_files_are_refused(dataset, args, mat
     (["--only", ""], "--only names no benchmark"),
     (["--only", "hand", "--device", "bogus"], "--device bogus: not usable here"),
     (["--only", "hand", "--out", "{t}"], "is a directory"),
-    (["--only", "hand", "--out", "{t}/no/such/x.json"], "does not exist"),
+    (["--only", "hand", "--out", "{t}/a_file/x.json"], "a_file is a file, not a folder"),
 ])
 def test_bench_arguments_are_checked_before_it_runs(tmp_path, args, match, capsys) -> None:
+    (tmp_path / "a_file").write_text("not a folder")
     with pytest.raises(SystemExit) as info:
         bench_main([a.format(t=tmp_path) for a in args])
     assert info.value.code == 2

@@ -11,7 +11,6 @@ import json
 import pkgutil
 import sys
 import time
-from pathlib import Path
 
 import torch
 
@@ -57,8 +56,6 @@ def main(argv: list[str] | None = None) -> int:
             check_output(args.out, "--out ")
         except UserError as exc:
             parser.error(str(exc))
-        if not Path(args.out).absolute().parent.is_dir():
-            parser.error(f"--out {args.out}: the folder {Path(args.out).absolute().parent} does not exist")
 
     results = {}
     for name in chosen:

@@ -9,7 +9,7 @@ from omegaconf import OmegaConf
 
 from ..errors import ConfigError
 
-__all__ = ["CONF_DIR", "conf_dir", "find_last_checkpoint", "register_resolvers", "run_identity"]
+__all__ = ["CONF_DIR", "conf_dir", "find_last_checkpoint", "project_fallback", "register_resolvers", "run_identity"]
 
 
 def conf_dir() -> Path:
@@ -21,6 +21,22 @@ def conf_dir() -> Path:
 
 
 CONF_DIR = conf_dir()
+
+
+def project_fallback(path: Path, base: Path | None = None) -> Path:
+    """A relative `path` (under `base`, default the current folder) or, where nothing is
+    there, the project's file of that name: the configs' defaults such as
+    `checkpoints/synthetic_small.ckpt` are relative to the project, and a command run
+    from another folder should still find them.
+
+    Returns:
+        The path to use (unchanged when absolute, present, or absent from the project too).
+    """
+    here = path if base is None or path.is_absolute() else base / path
+    shipped = CONF_DIR.parent / path
+    if not path.is_absolute() and not here.exists() and shipped.is_file():
+        return shipped
+    return here
 
 
 def _state_dim(rotation: str) -> int:

@@ -88,11 +88,17 @@ def check_output(path: str | os.PathLike[str], option: str,
         `path` as a Path.
 
     Raises:
-        UserError: `path` is a directory, or one of `inputs`.
+        UserError: `path` is a directory, one of `inputs`, or below a file or a folder this
+            process cannot write in (missing folders are fine: the writers create them).
     """
     out = Path(path)
     if out.is_dir():
         raise UserError(f"{option}{out}: is a directory; give a file path")
+    existing = next((p for p in out.absolute().parents if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise UserError(f"{option}{out}: {existing} is a file, not a folder")
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise UserError(f"{option}{out}: cannot write in {existing} (permission denied)")
     for source in inputs:
         if source is None:
             continue

@@ -14,10 +14,8 @@ Suc.6 agreement, Cohen's kappa and the 2x2 table, overall and per object.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from .errors import USER_ERRORS, OneLineArgumentParser, UserError, check_output, fail, one_line, report
 
@@ -110,19 +108,6 @@ def _protocol(overrides: Sequence[str]):
         fail(PROG, f"bad --set: {one_line(exc)}")
 
 
-def _check_out(out: str, grasps: str) -> Path:
-    """Refuse, before any work, an --out that the metrics cannot be written to, or that would
-    destroy a file (the grasp file itself, a directory)."""
-    path = check_output(out, "--out ", [grasps])
-    parent = path.parent if str(path.parent) else Path(".")
-    existing = next((p for p in (parent, *parent.parents) if p.exists()), None)
-    if existing is not None and not existing.is_dir():
-        raise UserError(f"--out {out}: {existing} is not a directory")
-    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-        raise UserError(f"--out {out}: cannot write in {existing} (permission denied)")
-    return path
-
-
 def _load_failures(metrics: dict) -> list[tuple[str, int]]:
     """(description, grasps) of each object that failed to load: its name, its file and why."""
     out = []
@@ -143,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     protocol = _protocol([s for s in args.set if s not in ours])
     settings = _mujoco_settings(ours)
     try:
-        out = _check_out(args.out, args.grasps)
+        out = check_output(args.out, "--out ", [args.grasps])
         # Read once here so that an empty file is refused before the workers start
         # (evaluate reads it again: a grasp file is small next to its simulation).
         if len(load_grasps(args.grasps)["states"]) == 0:

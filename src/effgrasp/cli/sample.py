@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 
 from ..atomic import atomic_write_bytes
 from ..errors import ConfigError, InputError
-from .config import CONF_DIR, register_resolvers
+from .config import CONF_DIR, project_fallback, register_resolvers
 from .errors import USER_ERRORS, UserError, check_output, one_line, unwrap_instantiation_error
 from .sweep import end_job
 
@@ -194,9 +194,6 @@ def _output_paths(cfg: DictConfig, inputs: list[str]) -> dict[str, Path | None]:
         if path is None:
             continue
         check_output(path, labels[key], inputs)
-        parent = next((p for p in path.absolute().parents if p.exists()), None)
-        if parent is not None and not parent.is_dir():
-            raise UserError(f"{labels[key]}{path}: {parent} is a file, not a folder")
     rerun = paths["rerun"]
     if rerun is not None:
         for key, what in (("out", "the grasp file"), ("summary", "the summary"), ("metrics", "the metrics")):
@@ -209,10 +206,7 @@ def _output_paths(cfg: DictConfig, inputs: list[str]) -> dict[str, Path | None]:
 
 def _ckpt_path(cfg: DictConfig) -> Path:
     """`ckpt_path`, which must be a file (checked before any work)."""
-    ckpt = Path(str(cfg.ckpt_path)).expanduser()
-    shipped = CONF_DIR.parent / ckpt
-    if not ckpt.is_absolute() and not ckpt.exists() and shipped.is_file():
-        ckpt = shipped  # the default checkpoints/... of the project, run from another folder
+    ckpt = project_fallback(Path(str(cfg.ckpt_path)).expanduser())  # the default, run from another folder
     if ckpt.is_dir():
         raise UserError(f"ckpt_path={ckpt}: is a directory; expected a checkpoint file (.ckpt)")
     if not ckpt.is_file():

@@ -20,7 +20,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from .config import CONF_DIR, find_last_checkpoint, register_resolvers
+from .config import CONF_DIR, find_last_checkpoint, project_fallback, register_resolvers
 from .errors import USER_ERRORS, UserError, unwrap_instantiation_error
 from .sweep import end_job, in_multirun
 
@@ -115,12 +115,8 @@ def initialise_from(cfg: DictConfig, model) -> str | None:
     source = cfg.get("init_from")
     if not source:
         return None
-    path = Path(str(source)).expanduser()
-    if not path.is_absolute():
-        given = path
-        path = Path(cfg.paths.root_dir) / given
-        if not path.exists() and (CONF_DIR.parent / given).is_file():
-            path = CONF_DIR.parent / given  # a shipped checkpoints/... (experiment=quickstart) run from elsewhere
+    # A shipped checkpoints/... (experiment=quickstart) is found when run from elsewhere.
+    path = project_fallback(Path(str(source)).expanduser(), Path(cfg.paths.root_dir))
     if not path.is_file():
         raise UserError(f"init_from={path}: no such file (give a checkpoint whose weights start the run)")
     state = _checked_checkpoint(path, model, "init_from")["state_dict"]
