@@ -263,6 +263,10 @@ def test_set_values_are_parsed_by_the_field_type(override: str, field: str, valu
         ("gravity=0,0", ["gravity", "3 comma-separated numbers"]),
         ("friction", ["FIELD=VALUE", "'friction'"]),
         ("mujoco.impratio=abc", ["impratio", "a number", "'abc'"]),
+        ("mujoco.impratio=-5", ["MujocoSettings.impratio must be > 0", "-5"]),
+        ("mujoco.iterations=0", ["MujocoSettings.iterations must be >= 1", "0"]),
+        ("mujoco.condim=2", ["MujocoSettings.condim must be 1, 3, 4 or 6", "2"]),
+        ("mujoco.drive_damping=-1", ["MujocoSettings.drive_damping must be 'critical' or a number >= 0"]),
     ],
 )
 def test_bad_set_is_one_line_naming_the_field(tmp_path, capsys, override: str, words: list[str]) -> None:

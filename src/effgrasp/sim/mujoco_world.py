@@ -84,6 +84,7 @@ from pathlib import Path
 
 import numpy as np
 
+from effgrasp.errors import ConfigError
 from effgrasp.sim.protocol import DIRECTIONS, SimProtocol
 from effgrasp.sim.world import GraspOutcome, rot6d_to_matrix_np
 
@@ -146,6 +147,20 @@ class MujocoSettings:
             raise ValueError(f"MujocoSettings.substeps must be >= 1, got {self.substeps}")
         if not self.saturation_angle > 0:
             raise ValueError(f"MujocoSettings.saturation_angle must be > 0, got {self.saturation_angle}")
+        # MuJoCo takes most of these without a word and then misbehaves (a negative
+        # impratio, zero iterations: contacts that never resolve), so refuse them here.
+        for name, low, strict in (("impratio", 0.0, True), ("noslip_iterations", 0, False),
+                                  ("iterations", 1, False), ("tolerance", 0.0, False), ("margin", 0.0, False)):
+            value = getattr(self, name)
+            if not (value > low if strict else value >= low):
+                raise ConfigError(f"MujocoSettings.{name} must be {'>' if strict else '>='} {low:g}, got {value!r}")
+        if self.condim not in (1, 3, 4, 6):
+            raise ConfigError(f"MujocoSettings.condim must be 1, 3, 4 or 6 (MuJoCo's contact dimensions), "
+                              f"got {self.condim!r}")
+        for name, word in (("drive_damping", "critical"), ("armature", "mjcf")):
+            value = getattr(self, name)
+            if value != word and (isinstance(value, str) or not value >= 0):
+                raise ConfigError(f"MujocoSettings.{name} must be {word!r} or a number >= 0, got {value!r}")
 
     def to_dict(self) -> dict:
         """JSON-serialisable copy (tuples become lists)."""
