@@ -137,10 +137,10 @@ def _coarse(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
 
 
 def _vhacd(mesh: trimesh.Trimesh) -> list[tuple[np.ndarray, np.ndarray]]:
-    from effgrasp.sim.world import quiet_stdout
+    from effgrasp.sim.world import import_pybullet, quiet_stdout
 
+    pybullet = import_pybullet()
     with tempfile.TemporaryDirectory() as tmp, quiet_stdout():  # V-HACD logs to stdout
-        import pybullet
 
         src, dst, log = (os.path.join(tmp, n) for n in ("in.obj", "out.obj", "log.txt"))
         mesh.export(src)

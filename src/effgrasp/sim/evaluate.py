@@ -30,6 +30,7 @@ import numpy as np
 
 from effgrasp.errors import ConfigError
 from effgrasp.sim.protocol import SimProtocol
+from effgrasp.sim.world import import_pybullet
 
 __all__ = ["GraspEvaluator", "default_workers", "evaluate", "iter_rows", "write_json"]
 
@@ -72,7 +73,7 @@ class GraspEvaluator:
         self.size_check = size_check
         self.engine, self.engine_settings = engine, dict(engine_settings or {})
         self.engines = engine_names(engine)
-        _import_pybullet_quietly()  # also MuJoCo's objects may go through pybullet (VHACD)
+        import_pybullet()  # silently, now: MuJoCo's objects may go through pybullet too (V-HACD)
         self.worlds = {name: make_world(name, protocol, self.engine_settings) for name in self.engines}
         self.world = self.worlds[self.engines[0]]  # the primary engine
         self.geometry = HandGeometry(
@@ -178,32 +179,6 @@ class GraspEvaluator:
 def _object_key(entry: dict) -> str:
     """The cache key of a grasp file's object entry (its whole content)."""
     return repr(sorted((k, repr(v)) for k, v in entry.items()))
-
-
-def _import_pybullet_quietly() -> None:
-    """Import pybullet with C-level stdout and stderr sent to /dev/null.
-
-    Its C code prints "pybullet build time ..." on import, on stderr with this build
-    (`world.quiet_stdout` silences stdout only), so a CLI whose contract is one line on
-    stderr (`prog: error: ...`) would print two. Later imports are cached and silent.
-    """
-    import sys
-
-    if "pybullet" in sys.modules:
-        return
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = {fd: os.dup(fd) for fd in (1, 2)}
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        for fd in saved:
-            os.dup2(devnull, fd)
-        import pybullet  # noqa: F401
-    finally:
-        for fd, copy in saved.items():
-            os.dup2(copy, fd)
-            os.close(copy)
-        os.close(devnull)
 
 
 def _init_worker(protocol: dict, seed: int, size_check: str = "warn", engine: str = "pybullet",

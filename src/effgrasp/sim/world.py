@@ -45,6 +45,7 @@ __all__ = [
     "GraspOutcome",
     "SimWorld",
     "matrix_to_quat_xyzw",
+    "import_pybullet",
     "quiet_stdout",
     "rot6d_to_matrix_np",
 ]
@@ -101,6 +102,30 @@ def quiet_stdout():
         os.dup2(saved, 1)
         os.close(saved)
         os.close(devnull)
+
+
+def import_pybullet():
+    """The pybullet module, its first import with C-level stdout and stderr sent to /dev/null.
+
+    Its C code prints "pybullet build time ..." on import, on stderr with this build
+    (`quiet_stdout` silences stdout only), so a CLI whose contract is one line on stderr
+    (`prog: error: ...`) would print two. Later imports are cached and silent.
+    """
+    if "pybullet" not in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = {fd: os.dup(fd) for fd in (1, 2)}
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            for fd in saved:
+                os.dup2(devnull, fd)
+            import pybullet  # noqa: F401
+        finally:
+            for fd, copy in saved.items():
+                os.dup2(copy, fd)
+                os.close(copy)
+            os.close(devnull)
+    return sys.modules["pybullet"]
 
 
 def rot6d_to_matrix_np(r: np.ndarray) -> np.ndarray:
@@ -163,9 +188,8 @@ class SimWorld:
     def __init__(
         self, protocol: SimProtocol | None = None, urdf: HandURDF | None = None
     ) -> None:
-        with quiet_stdout():
-            import pybullet
-
+        pybullet = import_pybullet()
+        with quiet_stdout():  # "argv[0]=" on connect
             self.client = _Client(pybullet)
         self.protocol = protocol or SimProtocol()
         self.urdf = urdf or hand_urdf(self.protocol.collision)
