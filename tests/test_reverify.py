@@ -7,6 +7,7 @@ import json
 import pytest
 import torch
 
+from effgrasp.cli.data import inspect_dataset
 from effgrasp.cli.data import main as data_main
 from effgrasp.synth.reverify import apply_reverification, reverify
 
@@ -189,6 +190,12 @@ def test_apply_updates_the_family_table(tmp_path, fake_sim) -> None:
     names = [m["object_name"] for m in torch.load(root / "synthetic_shadowhand.pt", weights_only=False)["metadata"]]
     by_family = Counter(recipes[n]["family"] for n in names)
     assert {f: r["verified"] for f, r in manifest["per_family"].items()} == {f: by_family[f] for f in manifest["per_family"]}
+    # every object met its target at build time; the ones that lost grasps are below it now
+    per_object = Counter(names)
+    short = sorted(n for n, r in recipes.items()
+                   if per_object[n] < (MINI.grasps_per_object if r["split"] == "train" else MINI.eval_grasps_per_object))
+    assert short and manifest["objects_below_target"] == short
+    assert inspect_dataset(str(root))["objects_below_target"] == short
 
 
 def test_refresh_family_table_changes_only_the_table(tmp_path) -> None:
@@ -198,10 +205,11 @@ def test_refresh_family_table_changes_only_the_table(tmp_path) -> None:
     manifest = json.loads((root / "manifest.json").read_text())
     good = manifest["per_family"]
     stale = {f: {**r, "verified": r["verified"] + 7} for f, r in good.items()}
-    (root / "manifest.json").write_text(json.dumps({**manifest, "per_family": stale}))
+    (root / "manifest.json").write_text(json.dumps({**manifest, "per_family": stale, "objects_below_target": ["x"]}))
     new = refresh_family_table(root)
-    assert new["per_family"] == good and {k: v for k, v in new.items() if k != "per_family"} == \
-        {k: v for k, v in manifest.items() if k != "per_family"}
+    recount = ("per_family", "objects_below_target")
+    assert new["per_family"] == good and new["objects_below_target"] == manifest["objects_below_target"] == []
+    assert {k: v for k, v in new.items() if k not in recount} == {k: v for k, v in manifest.items() if k not in recount}
     assert (root / "synthetic_shadowhand.pt").read_bytes() == grasps
     manifest["counts"]["grasps"] += 1  # a manifest that is not this file's: refused, untouched
     (root / "manifest.json").write_text(json.dumps(manifest))

@@ -27,11 +27,15 @@ def test_manifest_matches_the_grasp_file(manifest: dict) -> None:
     assert manifest["objects_planned"] == len(recipes) >= 300
     counts = Counter(records.object_names)
     assert len(counts) == manifest["objects_built"]
+    short = []
     for name, n in counts.items():
         target = manifest["config"]["grasps_per_object"] if recipes[name]["split"] == "train" else \
             manifest["config"]["eval_grasps_per_object"]
         assert n <= target
+        short += [name] if n < target else []
     assert manifest["yield"]["verified"] == len(records)
+    # what `effgrasp-data inspect` reports: the objects re-verification left below target
+    assert manifest["objects_below_target"] == sorted(short)
 
 
 def test_every_grasp_was_verified_in_simulation(manifest: dict) -> None:

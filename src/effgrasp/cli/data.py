@@ -106,6 +106,9 @@ def inspect_dataset(root: str, dataset: str = "synthetic") -> dict:
         info["built_by"] = manifest.get("command")
         info["code_version"] = manifest.get("code_version")
         info["objects_below_target"] = manifest.get("objects_below_target")
+        config = manifest.get("config") or {}
+        if "grasps_per_object" in config and "eval_grasps_per_object" in config:
+            info["targets"] = {"train": config["grasps_per_object"], "eval": config["eval_grasps_per_object"]}
     return info
 
 
@@ -153,7 +156,9 @@ def _print_inspect(info: dict) -> None:
         for fam, row in sorted(info["per_family"].items()):
             print(f"  {fam:<12}{row['objects']:>8}{row['verified']:>10}{100 * row['verified'] / max(1, row['optimised']):>9.1f}")
     if info.get("objects_below_target"):
-        print(f"  below target: {len(info['objects_below_target'])} objects")
+        targets = info.get("targets")
+        print(f"  below target: {len(info['objects_below_target'])} objects hold fewer grasps than the build's target"
+              + (f" ({targets['train']} train, {targets['eval']} val/test)" if targets else ""))
 
 
 def _check_mesh_outputs(args: argparse.Namespace, check_proxy_path) -> None:

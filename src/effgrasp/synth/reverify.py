@@ -285,6 +285,7 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
     manifest["yield"]["verified"] = len(keep)
     manifest["yield"]["verified_per_optimised"] = len(keep) / max(1, manifest["yield"]["optimised"])
     manifest["per_family"] = _family_table(manifest.get("per_family") or {}, counts, recipes, root / "manifest.json")
+    manifest["objects_below_target"] = _below_target(manifest, counts, recipes, set(records.object_names))
     manifest["reverified"] = {
         "engines": engines, "run_now": names, "protocol": report["protocol"], "key": report["key"],
         "before": len(records), "kept": len(keep), "dropped": len(records) - len(keep),
@@ -319,6 +320,25 @@ def _family_table(table: dict, counts: Counter, recipes: dict, where: Path) -> d
     return {fam: {**row, "verified": int(verified[fam])} for fam, row in table.items()}
 
 
+def _below_target(manifest: dict, counts: Counter, recipes: dict, had_grasps: set[str]) -> list[str]:
+    """Built objects holding fewer grasps than the build's per-split target (what
+    ``effgrasp-data inspect`` reports as "below target"): after ``--apply`` dropped grasps
+    this is the dataset's state, not only what the build fell short on.
+
+    Args:
+        counts: grasps per object now.
+        had_grasps: objects that held grasps before (built, unlike the planned objects
+            an incomplete build has not reached).
+    """
+    config = manifest.get("config") or {}
+    if "grasps_per_object" not in config or "eval_grasps_per_object" not in config:
+        return list(manifest.get("objects_below_target") or [])  # no targets recorded: keep the build's list
+    built = set(recipes) if manifest.get("complete") else had_grasps | set(manifest.get("objects_below_target") or [])
+    target = {n: config["grasps_per_object"] if recipes[n]["split"] == "train" else config["eval_grasps_per_object"]
+              for n in built if n in recipes}
+    return sorted(n for n, t in target.items() if counts[n] < t)
+
+
 def refresh_family_table(root: str | Path) -> dict:
     """Recount the manifest's per-family ``verified`` column from the grasp file, changing
     nothing else: the grasp file, recipes and splits are only read, and the manifest is
@@ -346,7 +366,8 @@ def refresh_family_table(root: str | Path) -> dict:
         if value != n:
             raise ValueError(f"{root / 'manifest.json'}: {field} is {value} but {root / GRASP_FILE} holds {n} grasps; "
                              f"refusing to recount the family table of a manifest that is not this file's")
-    manifest["per_family"] = _family_table(manifest.get("per_family") or {}, Counter(records.object_names), recipes,
-                                           root / "manifest.json")
+    counts = Counter(records.object_names)
+    manifest["per_family"] = _family_table(manifest.get("per_family") or {}, counts, recipes, root / "manifest.json")
+    manifest["objects_below_target"] = _below_target(manifest, counts, recipes, set(counts))
     atomic_write_bytes(root / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode())
     return manifest
