@@ -4,7 +4,7 @@ Simulates every grasp of a grasp file with the protocol of effgrasp.sim, writes 
 metrics JSON and prints a short table. Protocol constants can be overridden with
 `--set field=value` (e.g. `--set dt=0.00833 --set solver_iterations=150`), MuJoCo's own
 settings with `--set mujoco.field=value` (e.g. `--set mujoco.impratio=20`). Values are
-read by the field's type (`effgrasp.sim.protocol.parse_field_value`): flags take
+read by the field's type (`effgrasp.typed_fields.parse_field_value`): flags take
 true/false, 1/0 or yes/no, tuples a comma list (`--set directions=+x,-x`); a value of
 the wrong type or out of range ends the run with one line naming the field (exit 2).
 `--engine pybullet|mujoco|both` picks the engine; `both` also prints the two engines'
@@ -88,7 +88,7 @@ def _positive_int(text: str) -> int:
 def _mujoco_settings(overrides: Sequence[str]) -> dict:
     """The `--set mujoco.FIELD=VALUE` overrides as a MujocoSettings dict (bad: exit 2)."""
     from effgrasp.sim.mujoco_world import MujocoSettings
-    from effgrasp.sim.protocol import parse_overrides
+    from effgrasp.typed_fields import parse_overrides
 
     try:
         # Typed by MujocoSettings' own field types, as the protocol's fields are.
