@@ -5,9 +5,9 @@ from __future__ import annotations
 import lightning as L
 import pytest
 import torch
-from lightning.pytorch.callbacks import ModelCheckpoint
 from test_data_modules import write_fixture
 
+from callbacks import ModelCheckpoint
 from data_modules.dexgraspnet import DexGraspNetDataModule
 from effgrasp.energy import PhysicsEnergy
 from effgrasp.flow import EnergyFieldGuidance
@@ -73,19 +73,33 @@ def test_state_size_mismatch_is_reported_before_training(tmp_path, data_root) ->
         _trainer(tmp_path, max_steps=1).fit(FlowMatchingModule(build_net("small", 33)), dm)
 
 
-@pytest.mark.parametrize("grasps_per_cloud", [1, 3])
-def test_resume_matches_uninterrupted_training(tmp_path, data_root, grasps_per_cloud: int) -> None:
-    def run(directory, epochs, ckpt_path=None) -> tuple[FlowMatchingModule, L.Trainer]:
+class _CtrlCInValidation(L.Callback):
+    """Ctrl-C in the first epoch's validation, as during the evaluation callbacks."""
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if trainer.current_epoch == 0:
+            raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("grasps_per_cloud, interrupt", [(1, False), (3, False), (1, True)],
+                         ids=["1", "3", "ctrl-c-in-validation"])
+def test_resume_matches_uninterrupted_training(tmp_path, data_root, grasps_per_cloud: int, interrupt: bool) -> None:
+    def run(directory, epochs, ckpt_path=None, extra=()) -> tuple[FlowMatchingModule, L.Trainer]:
         L.seed_everything(0, workers=True)
         dm = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8, grasps_per_cloud=grasps_per_cloud)
         module = FlowMatchingModule(build_net("small", 33), ema_decay=0.9)
         ckpt = ModelCheckpoint(dirpath=directory, save_last=True)
-        trainer = _trainer(directory, max_epochs=epochs, callbacks=[ckpt], num_sanity_val_steps=0)
+        trainer = _trainer(directory, max_epochs=epochs, callbacks=[*extra, ckpt], num_sanity_val_steps=0)
         trainer.fit(module, dm, ckpt_path=ckpt_path)
         return module, trainer
 
     straight, t_straight = run(tmp_path / "a", 2)
-    run(tmp_path / "b", 1)
+    if interrupt:  # the epoch is kept although Lightning never reached its own save
+        with pytest.raises(SystemExit):
+            run(tmp_path / "b", 2, extra=[_CtrlCInValidation()])
+        assert torch.load(tmp_path / "b" / "last.ckpt", weights_only=False)["global_step"] == 2
+    else:
+        run(tmp_path / "b", 1)
     resumed, t_resumed = run(tmp_path / "b", 2, ckpt_path=tmp_path / "b" / "last.ckpt")
     assert t_straight.global_step == t_resumed.global_step == 4
     for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):

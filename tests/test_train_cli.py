@@ -143,3 +143,49 @@ def test_the_shipped_init_from_checkpoint_is_found_from_another_folder(tmp_path)
         cfg.init_from = "checkpoints/none.ckpt"
     with pytest.raises(UserError, match=f"init_from={tmp_path}/checkpoints/none.ckpt: no such file"):
         initialise_from(cfg, model)
+
+
+class _CtrlC(L.Callback):
+    """Presses Ctrl-C in epoch `epoch`: in its validation (as a user does during the
+    evaluation callbacks' tens of seconds) or at its training batch `batch`."""
+
+    def __init__(self, epoch: int, batch: int | None = None) -> None:
+        self.epoch, self.batch = epoch, batch
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if trainer.current_epoch == self.epoch and batch_idx == self.batch:
+            raise KeyboardInterrupt
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if trainer.current_epoch == self.epoch and self.batch is None:
+            raise KeyboardInterrupt
+
+
+def _interrupted(tmp_path: Path, ctrl_c: _CtrlC) -> L.Trainer:
+    trainer = L.Trainer(max_epochs=4, limit_train_batches=2, limit_val_batches=1, logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                        callbacks=[ctrl_c, ModelCheckpoint(dirpath=tmp_path, save_last=True)],
+                        default_root_dir=tmp_path)
+    with pytest.raises(SystemExit) as stop:
+        trainer.fit(BoringModel())
+    assert stop.value.code == 1 and trainer.interrupted
+    return trainer
+
+
+def test_an_interrupted_run_says_which_checkpoint_it_keeps(tmp_path) -> None:
+    """Bug: Ctrl-C ended effgrasp-train with Lightning's "attempting graceful shutdown" and
+    no word on what was kept; and in the evaluation after an epoch it lost that epoch."""
+    from effgrasp.cli.train import interrupted_message
+
+    in_validation = _interrupted(tmp_path / "a", _CtrlC(1))
+    message = interrupted_message(in_validation)
+    assert "epoch 1, step 4" in message and str(tmp_path / "a" / "last.ckpt") in message
+    assert "not in it" not in message  # the epoch just trained is kept
+    assert torch.load(tmp_path / "a" / "last.ckpt", weights_only=False)["global_step"] == 4
+
+    in_training = _interrupted(tmp_path / "b", _CtrlC(1, batch=1))
+    message = interrupted_message(in_training)
+    assert "epoch 1, step 3" in message and "step 2: the 1 step since is not in it" in message
+    assert torch.load(tmp_path / "b" / "last.ckpt", weights_only=False)["global_step"] == 2
+
+    assert "no checkpoint was written yet" in interrupted_message(_interrupted(tmp_path / "c", _CtrlC(0, batch=1)))

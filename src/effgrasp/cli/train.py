@@ -187,7 +187,13 @@ def train(cfg: DictConfig) -> dict:
 
     start = time.perf_counter()
     if cfg.get("train", True):
-        trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+        try:
+            trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+        except SystemExit:
+            if trainer.interrupted:  # Lightning turns Ctrl-C into sys.exit(1) after its own shutdown
+                print(interrupted_message(trainer), file=sys.stderr)
+                raise SystemExit(130) from None
+            raise
     if cfg.get("test", False):
         trainer.validate(model, datamodule=datamodule)
     out_dir = Path(cfg.paths.output_dir)
@@ -211,6 +217,21 @@ def train(cfg: DictConfig) -> dict:
     (out_dir / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     _print_summary(summary)
     return summary
+
+
+def interrupted_message(trainer) -> str:
+    """What an interrupted run kept, and how to go on from it."""
+    where = f"epoch {trainer.current_epoch}, step {trainer.global_step}"
+    ckpt_cb = getattr(trainer, "checkpoint_callback", None)
+    last = Path(ckpt_cb.last_model_path) if ckpt_cb is not None and ckpt_cb.last_model_path else None
+    if last is None or not last.is_file():
+        return (f"effgrasp-train: interrupted at {where}; no checkpoint was written yet, so nothing of this run "
+                f"can be resumed")
+    saved = getattr(ckpt_cb, "_last_global_step_saved", None)
+    n = trainer.global_step - saved if saved is not None else 0
+    lost = f" (step {saved}: the {n} step{'s' if n != 1 else ''} since {'are' if n != 1 else 'is'} not in it)" if n else ""
+    return (f"effgrasp-train: interrupted at {where}; the run keeps {last}{lost}; "
+            f"the same command with ckpt_path=last goes on from there")
 
 
 def _variant_table(metrics: dict) -> list[str]:
