@@ -66,4 +66,5 @@ class RerunTrajectoryCallback(L.Callback):
             path = run_dir(trainer) / "rerun" / f"epoch{latest['epoch']:03d}_{variant}.rrd"
             times = torch.linspace(0.0, 1.0, traj.shape[0])
             self.written.append(write_trajectory_recording(path, obj.display_mesh, hand, traj, energies, sim_rows,
-                                                           mode=self.mode, name=f"effgrasp-{variant}", times=times))
+                                                           mode=self.mode, name=f"effgrasp-{variant}", times=times,
+                                                           object_name=entry["name"]))

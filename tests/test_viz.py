@@ -24,17 +24,43 @@ def test_recording_holds_object_hands_steps_and_energies(tmp_path, hand: ShadowH
     energies = {"total": torch.rand(steps, n), "erf": torch.zeros(steps, n)}
     sim = [{"suc6": True, "suc1": True, "pen_mm": 1.5}, {"suc6": False, "suc1": False, "pen_mm": 0.0}]
     path = write_trajectory_recording(tmp_path / "traj.rrd", make_shape("mug", 0), hand, traj, energies, sim,
-                                      mode=mode, times=torch.linspace(0, 1, steps))
+                                      mode=mode, times=torch.linspace(0, 1, steps), object_name="mug_0")
     assert path.is_file() and not list(tmp_path.glob(".*.tmp"))
     summary = RrdReader(path).store().summary()
     entities = RrdReader(path).store().schema().entity_paths()
     assert "/object" in entities and "/grasps/0/hand" in entities and "/grasps/1/hand" in entities
-    assert "/energy/total/1" in entities and "/sim/0" in entities
+    assert "/energy/total/1" in entities and "/sim/0" in entities and "/object/name" in entities
     # One summary line per chunk; the batcher may split an entity's rows into several
     # chunks (it flushes on a timer, so a busy machine gets more of them).
-    lines = [ln for ln in summary.splitlines() if ln.startswith("/grasps/1/hand ")]
+    lines = [ln for ln in summary.splitlines() if ln.startswith("/grasps/1/hand ") and "static=True" not in ln]
     rows = sum(int(ln.split("rows=", 1)[1].split()[0]) for ln in lines)
     assert rows == steps and all("flow_step" in ln for ln in lines), lines
+
+
+def test_recordings_of_one_name_stay_apart_and_mesh_topology_is_logged_once(tmp_path, hand: ShadowHand) -> None:
+    """Bugs: every run's epoch000_guided.rrd had the recording id "epoch000_guided", so the
+    viewer merged two runs into one; mesh mode re-logged the triangles at every step."""
+    steps, n = 6, 2
+    traj = hand.rest_state(steps * n).reshape(steps, n, 33).clone()
+    paths = [write_trajectory_recording(tmp_path / run / "epoch000_guided.rrd", make_shape("box", 0), hand, traj,
+                                        mode="mesh") for run in ("a", "b")]
+    ids = {entry.recording_id for p in paths for entry in RrdReader(p).recordings()}
+    assert len(ids) == 2, ids
+    lines = [ln for ln in RrdReader(paths[0]).store().summary().splitlines() if ln.startswith("/grasps/0/hand ")]
+    static = [ln for ln in lines if "static=True" in ln]
+    per_step = [ln for ln in lines if "static=True" not in ln]
+    assert len(static) == 1 and "triangle_indices" in static[0], lines
+    assert per_step and all("vertex_positions" in ln and "triangle_indices" not in ln for ln in per_step), lines
+    assert sum(int(ln.split("rows=", 1)[1].split()[0]) for ln in per_step) == steps
+
+
+def test_sim_text_names_each_engine_when_they_disagree() -> None:
+    from effgrasp.viz import sim_text
+
+    assert sim_text(0, {"suc6": True, "suc1": True, "pen_mm": 1.25}) == "grasp 0: holds (Suc.6), pen 1.2 mm"
+    both = {"suc6": True, "suc1": True, "pen_mm": 2.0,
+            "engines": {"pybullet": {"suc6": True, "suc1": True}, "mujoco": {"suc6": False, "suc1": False}}}
+    assert sim_text(3, both) == "grasp 3: pybullet: holds (Suc.6); mujoco: fails, pen 2.0 mm"
 
 
 def test_bad_arguments(tmp_path, hand: ShadowHand) -> None:

@@ -1,5 +1,5 @@
 """Rerun recordings of objects, hands and sampling trajectories (files; `rerun FILE.rrd` plays them)."""
 
-from .recording import MODES, write_trajectory_recording
+from .recording import MODES, sim_text, write_trajectory_recording
 
-__all__ = ["MODES", "write_trajectory_recording"]
+__all__ = ["MODES", "sim_text", "write_trajectory_recording"]
