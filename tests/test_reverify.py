@@ -74,7 +74,8 @@ def test_apply_with_an_engine_not_run_now_uses_its_stored_verdicts(tmp_path) -> 
 from collections import Counter
 from dataclasses import replace
 
-from effgrasp.synth.build import PRESETS, assemble, build_dataset, plan_objects, shaping_settings
+from effgrasp.synth.assemble import assemble
+from effgrasp.synth.build import PRESETS, build_dataset, plan_objects, shaping_settings
 from effgrasp.synth.reverify import refresh_family_table
 
 MINI = PRESETS["mini"]

@@ -144,9 +144,11 @@ def export_dataset(root: str, out: str, dataset: str = "synthetic", split: str =
 
 def _print_inspect(info: dict) -> None:
     print(f"dataset {info['name']} at {info['root']} (state dim {info['state_dim']}, bounds {info['bounds']})")
-    print(f"  {'split':<8}{'objects':>8}{'grasps':>9}")
+    # `objects` counts those with grasps; `listed` those on the split list (DexGRAB's and
+    # MultiDex's fixed lists name objects a release may not have grasps for).
+    print(f"  {'split':<8}{'objects':>8}{'grasps':>9}{'listed':>8}")
     for split, row in info["splits"].items():
-        print(f"  {split:<8}{row['objects']:>8}{row['grasps']:>9}")
+        print(f"  {split:<8}{row['objects']:>8}{row['grasps']:>9}{row.get('listed', row['objects']):>8}")
     if info.get("yield"):
         y = info["yield"]
         print(f"  yield: {y['verified']} verified of {y['optimised']} optimised "
@@ -211,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             config = dataclasses.replace(PRESETS[args.preset], **overrides)
             command = "effgrasp-data " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
             if args.assemble_only:
-                from effgrasp.synth.build import assemble
+                from effgrasp.synth.assemble import assemble
 
                 manifest = assemble(Path(args.out), config, command=command)
             else:

@@ -16,7 +16,7 @@ verdicts in each kept grasp's metadata (``reverified``), and rewrites the grasp 
 the manifest atomically (counts, yield and the per-family table follow the kept grasps);
 the recipes, splits, point clouds and shards are untouched. Re-assembling the dataset
 from its shards later (``synth`` again, ``--assemble-only``) re-applies this filter
-(see ``effgrasp.synth.build.assemble``).
+(see ``effgrasp.synth.assemble.assemble``).
 
 When one engine's scene model changes (its `sim.engines.REVISIONS` entry), re-run that
 engine alone and let the other's stored verdicts decide, e.g.
@@ -295,7 +295,7 @@ def apply_reverification(root: str | Path, report: dict, keep_engines: list[str]
         "changed": {e: {k: report[e][k] for k in ("changed", "changed_reasons", "changed_by_family")} for e in names},
         "objects_without_grasps": sorted(n for n in recipes if counts[n] == 0),
         # the objects this filter covered (their shards' other grasps were dropped):
-        # re-assembly from the shards re-applies it to these (build.assemble)
+        # re-assembly from the shards re-applies it to these (assemble.assemble)
         "objects_verified": sorted(set(records.object_names) | set(covered_before)),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "previous": previous,
