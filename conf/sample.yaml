@@ -23,7 +23,7 @@ split: test              # with data=...: the split whose objects are sampled
 max_objects: null        # with data=...: at most this many objects
 n: 32                    # grasps per object
 nfe: 100                 # sampling steps (paper: 100)
-method: null             # euler | heun (flow); null: the checkpoint's
+method: null             # euler | heun (flow), ancestral (ddpm); null: the checkpoint's
 seed: 0
 device: cpu              # cpu | cuda
 hand_urdf: null          # the dataset's hand URDF, where it is not the gymnasium-robotics MJCF

@@ -9,10 +9,13 @@ from pathlib import Path
 import pytest
 import torch
 
+from effgrasp.errors import ConfigError
 from effgrasp.flow import (
+    EnergyFieldGuidance,
     GaussianDiffusion,
     GradientGuidance,
     NonFiniteSampleError,
+    check_ddpm_guidance,
     respaced_timesteps,
 )
 
@@ -134,3 +137,28 @@ def test_gradient_guidance_in_ddpm_and_nan_report() -> None:
         assert len(res.guidance_stats) == 19  # the last step has no noise and no guidance
     with pytest.raises(NonFiniteSampleError, match="noise network at step 0"):
         ddpm.sample(lambda x, t: x * float("nan"), x_T, steps=5)
+
+
+def test_energy_field_guidance_in_ddpm_is_a_config_error_naming_the_fix() -> None:
+    from functools import partial
+
+    ddpm = GaussianDiffusion(num_steps=10)
+    energy = lambda x: x.square().sum(-1)  # noqa: E731
+    calls = []
+    eps_fn = lambda x, t: calls.append(1) or 0.5 * x  # noqa: E731
+    with pytest.raises(ConfigError, match=r"a 'ddpm' model samples with guidance=gradient .* or guidance=none, "
+                                          r"not EnergyFieldGuidance") as info:
+        ddpm.sample(eps_fn, torch.zeros(3, 2), guidance=EnergyFieldGuidance(energy))
+    assert "\n" not in str(info.value) and calls == []  # refused before any evaluation
+    # The same check takes what the CLIs hold: a class, a Hydra partial or nothing.
+    for refused in (EnergyFieldGuidance, partial(EnergyFieldGuidance, tau=0.05)):
+        with pytest.raises(ConfigError, match="model=ddpm samples with guidance=gradient"):
+            check_ddpm_guidance(refused, subject="model=ddpm")
+    for fine in (None, GradientGuidance, partial(GradientGuidance, scale=1.0), GradientGuidance(energy)):
+        check_ddpm_guidance(fine)
+
+
+def test_noise_output_shape_is_checked() -> None:
+    ddpm = GaussianDiffusion(num_steps=10)
+    with pytest.raises(ValueError, match=r"noise_fn must return \(B, D\) = \(3, 2\).*got \(2,\)"):
+        ddpm.sample(lambda x, t: x[0], torch.zeros(3, 2), steps=4)

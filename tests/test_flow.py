@@ -133,6 +133,21 @@ def test_solver_validation_before_work(kwargs: dict, match: str) -> None:
     assert calls == []
 
 
+@pytest.mark.parametrize("method", ["euler", "heun"])
+@pytest.mark.parametrize("out_shape", [(4, 5), (7,), (1, 7), (4, 7, 1)])
+def test_velocity_output_shape_is_checked_on_the_first_call(method: str, out_shape: tuple) -> None:
+    calls = []
+
+    def wrong(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        calls.append(1)
+        return torch.zeros(out_shape)
+
+    with pytest.raises(ValueError, match=r"velocity_fn must return \(B, D\) = \(4, 7\).*got " + str(out_shape)
+                       .replace("(", r"\(").replace(")", r"\)")):
+        sample_ode(wrong, torch.zeros(4, 7), 3, method=method)
+    assert calls == [1]  # stopped at the first evaluation, before any state was updated
+
+
 def test_nan_mid_sampling_reports_step_and_count() -> None:
     def v(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         out = torch.ones_like(x)

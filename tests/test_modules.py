@@ -10,11 +10,13 @@ from test_data_modules import write_fixture
 from callbacks import ModelCheckpoint
 from data_modules.dexgraspnet import DexGraspNetDataModule
 from effgrasp.energy import PhysicsEnergy
+from effgrasp.errors import ConfigError
 from effgrasp.flow import EnergyFieldGuidance
 from effgrasp.hand import ShadowHand
 from effgrasp.modules import DiffusionModule, FlowMatchingModule, load_module
 from effgrasp.nets import build_net
 from effgrasp.objects.shapes import make_object
+from effgrasp.sampling import GraspSampler
 
 
 @pytest.fixture(scope="module")
@@ -169,3 +171,135 @@ def test_fast_dev_run_on_the_shipped_synthetic_dataset(tmp_path, cls) -> None:
     trainer = _trainer(tmp_path, fast_dev_run=True)
     trainer.fit(cls(build_net("small", 33), nfe=2), dm)
     assert trainer.global_step == 1 and dm.name == "synthetic"
+
+
+# -- GraspSampler: input dtypes, n, trajectories, methods, rotations -------------------------
+
+
+def _sampler(kind: str = "flow", rotation: str = "state", **kwargs) -> GraspSampler:
+    """An untrained small network behind a GraspSampler with tight joint limits (so the
+    final clamp changes the states) and the hand's state bounds."""
+    from effgrasp.flow import GaussianDiffusion
+
+    dim = 33 if rotation == "state" else 27
+    torch.manual_seed(0)
+    net = build_net("small", dim).eval()
+    lower = -torch.ones(dim)
+    upper = torch.ones(dim)
+    lower[:3], upper[:3] = -0.1, 0.1  # metres
+    limits = torch.tensor([[-0.2, 0.2]]).expand(24, 2).clone()
+    extra = {"diffusion": GaussianDiffusion(num_steps=10)} if kind == "ddpm" else {}
+    return GraspSampler(net, lower, upper, rotation=rotation, kind=kind, nfe=4, joint_limits=limits,
+                        **extra, **kwargs)
+
+
+def _cloud() -> tuple[torch.Tensor, torch.Tensor]:
+    obj = make_object("box", seed=0, n_points=256)
+    return obj.points, obj.normals
+
+
+def test_sampler_casts_float64_clouds_to_the_network_dtype() -> None:
+    pts, nrm = _cloud()
+    sampler = _sampler()
+    single = sampler.sample(pts.float(), nrm.float(), 3, generator=torch.Generator().manual_seed(0))
+    double = sampler.sample(pts.double(), nrm.double(), 3, generator=torch.Generator().manual_seed(0))
+    assert double.states.dtype == torch.float32
+    assert torch.equal(double.states, single.states)
+
+
+@pytest.mark.parametrize("n", [2.5, "3", 0, True, None])
+def test_sampler_n_must_be_an_integer(n) -> None:
+    pts, nrm = _cloud()
+    with pytest.raises(ConfigError, match=r"n \(grasps\) must be an integer >= 1, got " + repr(n).replace("(", r"\(")):
+        _sampler().sample(pts, nrm, n)
+
+
+@pytest.mark.parametrize("kind, rotation", [("flow", "state"), ("ddpm", "state"), ("flow", "object")])
+def test_trajectory_ends_on_the_saved_grasps(kind: str, rotation: str) -> None:
+    pts, nrm = _cloud()
+    sampler = _sampler(kind, rotation)
+    res = sampler.sample(pts, nrm, 6, generator=torch.Generator().manual_seed(0), return_trajectory=True)
+    frames = sampler.trajectory_states(res)
+    assert frames.shape == (res.trajectory.shape[0], 6, 33)
+    assert torch.equal(frames[-1], res.states)
+    # The solver's own last state precedes the clamp: it is what the frames used to end on.
+    assert not torch.equal(res.trajectory[-1], res.x1)
+
+
+@pytest.mark.parametrize("kind, rotation", [("flow", "state"), ("ddpm", "state"), ("flow", "object"),
+                                            ("ddpm", "object")])
+def test_saved_rotations_are_orthonormal(kind: str, rotation: str) -> None:
+    from effgrasp.hand import rot6d_to_matrix
+
+    pts, nrm = _cloud()
+    sampler = _sampler(kind, rotation)
+    res = sampler.sample(pts, nrm, 16, generator=torch.Generator().manual_seed(0), return_trajectory=True)
+    for states in (res.states, *sampler.trajectory_states(res)):
+        a1, a2 = states[:, 3:6], states[:, 6:9]
+        assert torch.allclose(a1.norm(dim=-1), torch.ones(16), atol=1e-5)
+        assert torch.allclose(a2.norm(dim=-1), torch.ones(16), atol=1e-5)
+        assert float((a1 * a2).sum(-1).abs().max()) < 1e-5
+    rot = rot6d_to_matrix(res.states[:, 3:9])
+    assert torch.allclose(rot.det(), torch.ones(16), atol=1e-5)
+
+
+def test_orthonormalised_states_have_the_energies_of_the_raw_ones() -> None:
+    from effgrasp.hand.normalization import denormalize
+    from effgrasp.sampling import orthonormal_states
+
+    hand = ShadowHand(n_surface_points=256)
+    obj = make_object("box", seed=0, n_points=1024)
+    sampler = GraspSampler(build_net("small", 33).eval(), hand.lower, hand.upper, nfe=3,
+                           joint_limits=hand.joint_limits)
+    res = sampler.sample(obj.points[:256], obj.normals[:256], 8, generator=torch.Generator().manual_seed(0))
+    raw = denormalize(res.x1, hand.lower, hand.upper)
+    r = raw[:, 3:9]
+    assert float((r[:, :3].norm(dim=-1) - 1).abs().max()) > 0.05  # the network's r is not orthonormal
+    assert torch.allclose(orthonormal_states(raw), res.states)
+    energy = PhysicsEnergy()
+    before, after = energy(hand, obj, raw), energy(hand, obj, res.states)
+    for term in ("total", "erf", "spf", "srf"):
+        assert torch.allclose(getattr(before, term), getattr(after, term), rtol=1e-5, atol=1e-6), term
+
+
+def test_ddpm_samples_by_ancestral_steps_and_refuses_ode_methods() -> None:
+    pts, nrm = _cloud()
+    assert _sampler("ddpm").method == "ancestral" and _sampler("flow").method == "euler"
+    for method in ("heun", "euler"):
+        with pytest.raises(ConfigError, match=f"method={method}: a 'ddpm' model samples by ancestral DDPM steps"):
+            _sampler("ddpm", method=method)
+        with pytest.raises(ConfigError, match=f"method={method}:.*ancestral"):
+            _sampler("ddpm").sample(pts, nrm, 2, method=method)
+    with pytest.raises(ConfigError, match=r"method must be one of \('euler', 'heun'\) for a 'flow' model"):
+        _sampler("flow", method="ancestral")
+    module = DiffusionModule(build_net("small", 33), num_steps=10, nfe=4, method="euler")  # older configs' value
+    assert module.hparams.method == "ancestral" and module.sampler().method == "ancestral"
+    with pytest.raises(ConfigError, match="method=heun"):
+        DiffusionModule(build_net("small", 33), method="heun")
+
+
+def test_ddpm_module_stores_the_capped_nfe_it_samples_with() -> None:
+    pts, nrm = _cloud()
+    module = DiffusionModule(build_net("small", 33), num_steps=10, nfe=500)
+    assert module.hparams.nfe == 10
+    sampler = module.sampler()
+    assert sampler.nfe == 10
+    out = sampler.sample(pts, nrm, 2, generator=torch.Generator().manual_seed(0))
+    assert out.nfe_evaluations == 10
+    with pytest.raises(ConfigError, match=r"nfe must be an integer in \[1, 10\] for a DDPM.*got 11"):
+        module.sampler(nfe=11)
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"physics_weights": {"erf": float("nan")}}, ["physics_weights", "finite", "erf"]),
+    ({"physics_weights": {"spf": float("inf")}}, ["physics_weights", "finite", "spf"]),
+    ({"physics_weights": {"srf": -1.0}}, ["physics_weights", "non-negative", "srf"]),
+    ({"physics_weights": {"erf": "0.3"}}, ["physics_weights", "erf"]),
+    ({"ema_decay": float("nan")}, ["ema_decay", "(0, 1)", "nan"]),
+    ({"nfe": 2.5}, ["nfe", "integer", "2.5"]),
+    ({"physics_points": 0}, ["physics_points", "got 0"]),
+])
+def test_module_settings_refuse_non_finite_and_non_integer_values(kwargs: dict, words: list[str]) -> None:
+    with pytest.raises(ConfigError) as info:
+        DiffusionModule(build_net("small", 33), **kwargs)
+    assert all(w in str(info.value) for w in words), str(info.value)

@@ -27,6 +27,7 @@ from effgrasp.errors import ConfigError, InputError, MeshError
 from effgrasp.io.checkpoint import load_weights, weights_mismatch
 from effgrasp.objects.loading import load_mesh
 
+DDPM_CKPT = CKPT.parent / "synthetic_small_ddpm.ckpt"
 LATIN1_COMMENT = b"# caf\xe9 cr\xe9\xe9 par l'\xe9quipe\n"  # Latin-1, not valid UTF-8
 
 
@@ -217,6 +218,70 @@ def test_sample_an_incompatible_checkpoint_is_one_line(tmp_path, cube, keep, mon
     assert "\n" not in message and len(message) < 400, message
     assert f"{wrong}: weights do not fit the network in its net_config (3 missing keys, e.g. {dropped[0]}" in message
     assert keep.read_bytes() == b"the user's grasps"
+
+
+# -- 5b: what the checkpoint's model kind cannot sample with ---------------------------
+
+
+@pytest.mark.parametrize("overrides, words", [
+    ([], ["synthetic_small_ddpm.ckpt (a 'ddpm' model) samples with guidance=gradient", "or guidance=none",
+          "not EnergyFieldGuidance"]),
+    (["guidance=gradient", "method=heun"], ["method=heun", "(a 'ddpm' model) samples by ancestral DDPM steps",
+                                            "method=null", "method=ancestral"]),
+])
+def test_a_ddpm_checkpoint_refuses_flow_settings_before_any_work(tmp_path, cube, keep, no_work, overrides,
+                                                                 words) -> None:
+    cfg = _compose("sample", [f"ckpt_path={DDPM_CKPT}", f"object={cube}", "n=2", "nfe=2", f"out={keep}",
+                              *overrides], tmp_path)
+    with pytest.raises(ConfigError) as info:
+        sample(cfg)
+    message = str(info.value)
+    assert "\n" not in message and all(w in message for w in words), message
+    assert no_work["warm_up"] == 0 and keep.read_bytes() == b"the user's grasps"
+
+
+def test_a_flow_checkpoint_refuses_the_ddpm_method_before_any_work(tmp_path, cube, keep, no_work) -> None:
+    with pytest.raises(ConfigError, match=r"method must be one of \('euler', 'heun'\) for ckpt_path=.*"
+                                          r"synthetic_small.ckpt \(a 'flow' model\), got 'ancestral'"):
+        sample(_cfg(tmp_path, f"object={cube}", f"out={keep}", "method=ancestral"))
+
+
+def test_train_and_sample_refuse_a_ddpm_guidance_in_the_same_words(tmp_path, cube, no_work) -> None:
+    import hydra
+
+    from effgrasp.cli.train import _check_guidance
+
+    train_cfg = _compose("train", ["model=ddpm"], tmp_path)
+    with pytest.raises(UserError) as trained:
+        _check_guidance(train_cfg, hydra.utils.instantiate(train_cfg.model))
+    with pytest.raises(ConfigError) as sampled:
+        sample(_compose("sample", [f"ckpt_path={DDPM_CKPT}", f"object={cube}", f"out={tmp_path / 'g.pt'}"],
+                        tmp_path))
+    assert str(trained.value).startswith("model=ddpm samples with guidance=gradient")
+    assert str(trained.value).removeprefix("model=ddpm") == str(sampled.value).split(" (a 'ddpm' model)", 1)[1]
+
+
+def test_ddpm_grasps_record_ancestral_and_the_recording_ends_on_them(tmp_path, cube, monkeypatch) -> None:
+    import effgrasp.viz as viz
+    from effgrasp.io.grasps import load_grasps
+
+    recorded = {}
+
+    def fake_recording(path, mesh, hand, traj, energies, *args, **kwargs):
+        recorded.update(traj=traj, energies=energies)
+        return path
+
+    monkeypatch.setattr(kernels, "warm_up_in_background", lambda: None)
+    monkeypatch.setattr(viz, "write_trajectory_recording", fake_recording)
+    out = tmp_path / "g.pt"
+    summary = sample(_compose("sample", [f"ckpt_path={DDPM_CKPT}", f"object={cube}", "object_scale=1.0", "n=3",
+                                         "nfe=3", "guidance=none", "n_surface_points=192", f"out={out}",
+                                         f"rerun={tmp_path / 't.rrd'}", "rerun_grasps=2"], tmp_path))
+    grasps = load_grasps(out)
+    assert grasps["meta"]["method"] == "ancestral" and summary["method"] == "ancestral"
+    assert json.loads(out.with_suffix(".json").read_text())["method"] == "ancestral"
+    traj = recorded["traj"]
+    assert traj.shape == (4, 2, 33) and torch.equal(traj[-1], grasps["states"][:2])
 
 
 # -- 6: text that is not UTF-8 --------------------------------------------------------

@@ -13,7 +13,7 @@ optimizer:
 scheduler: null
 ema_decay: null
 nfe: ${sampler.nfe}
-method: euler
+method: ancestral   # a DDPM samples by ancestral steps only (euler is still read from older configs)
 clamp_joints: true
 seed: ${seed}
 # DGA's physics training losses on the predicted clean state (off by default), e.g.

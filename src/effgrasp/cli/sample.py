@@ -136,8 +136,8 @@ def _check_settings(cfg: DictConfig) -> None:
         ConfigError: a setting out of its range, naming it and what was expected.
         UserError: device=cuda without a CUDA device.
     """
-    from effgrasp.flow import METHODS
     from effgrasp.objects.units import SIZE_CHECKS
+    from effgrasp.sampling import SAMPLER_METHODS
     from effgrasp.viz.recording import MODES
 
     for key in ("n", "nfe", "n_surface_points", "rerun_grasps"):
@@ -147,8 +147,8 @@ def _check_settings(cfg: DictConfig) -> None:
     seed = cfg.get("seed")
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"seed must be an integer, got {seed!r}")
-    if cfg.get("method") is not None:
-        _choice(cfg, "method", METHODS)
+    if cfg.get("method") is not None:  # which of them the checkpoint's kind has is checked once it is read
+        _choice(cfg, "method", tuple(m for methods in SAMPLER_METHODS.values() for m in methods))
     _choice(cfg, "size_check", SIZE_CHECKS)
     _choice(cfg, "rerun_mode", MODES)
     _choice(cfg, "eval_engine", ("pybullet", "mujoco", "both"))
@@ -259,6 +259,29 @@ def _check_guidance(factory) -> None:
         raise ConfigError(f"guidance: {one_line(exc)}") from exc
 
 
+def _check_for_kind(cfg: DictConfig, ckpt: Path, guidance) -> None:
+    """Refuse what the checkpoint's model kind cannot sample with (a DDPM and the
+    energy-field guidance or method=heun), once its kind is read: reading it costs
+    ~50 ms, so this comes before the hand, the kernel warm-up and the model.
+
+    The checks are the library's (`check_ddpm_guidance`, shared with effgrasp-train and
+    `GaussianDiffusion.sample`; `sampler_method`, shared with `GraspSampler`).
+
+    Raises:
+        ConfigError: naming the checkpoint, its kind and the settings that work.
+        InputError, FileNotFoundError: not a readable effgrasp checkpoint.
+    """
+    from effgrasp.flow import check_ddpm_guidance
+    from effgrasp.modules import checkpoint_kind
+    from effgrasp.sampling import sampler_method
+
+    kind = checkpoint_kind(ckpt)
+    subject = f"ckpt_path={ckpt} (a {kind!r} model)"
+    sampler_method(kind, cfg.get("method"), subject)
+    if kind == "ddpm":
+        check_ddpm_guidance(guidance, subject)
+
+
 def _calls_kernel(guidance, energy, device: str) -> bool:
     """Whether sampling will call the compiled SDF kernel: energy-field guidance (the
     gradient-free caller) of the paper energy with `fused`, on the CPU."""
@@ -273,7 +296,8 @@ def sample(cfg: DictConfig) -> dict:
     """Sample `cfg.n` grasps per object; returns the summary written beside the grasp file.
 
     Everything the user can get wrong is checked before the checkpoint is loaded: the
-    settings, the object list, the output paths, the guidance and energy, the hand. The
+    settings, the object list, the output paths, the guidance and energy, what the
+    checkpoint's model kind can sample with (guidance, method), the hand. The
     meshes given as object= or objects_file= are all loaded before the first sampling.
 
     Raises:
@@ -300,6 +324,7 @@ def sample(cfg: DictConfig) -> dict:
     energy = _build("energy", cfg)
     if guidance is not None:
         _check_guidance(guidance)
+    _check_for_kind(cfg, ckpt, guidance)
     hand = _hand(cfg)
     size_check = str(cfg.get("size_check", "warn"))
     warm = None
@@ -316,6 +341,9 @@ def sample(cfg: DictConfig) -> dict:
             raise
         except ValueError as exc:  # e.g. another model kind than the checkpoint's
             raise UserError(f"ckpt_path={ckpt}: {one_line(exc)}") from exc
+        # Built here, before the meshes: it checks nfe against the model (a DDPM samples at
+        # most its num_steps respaced steps).
+        sampler = module.sampler(nfe=nfe, method=cfg.method)
         # The user's meshes (object=, objects_file=) are all loaded and repaired before the
         # first sampling (after the checkpoint, which takes a second where a repair can
         # take ten), so that a bad one fails before the others' work. A dataset's objects
@@ -332,7 +360,6 @@ def sample(cfg: DictConfig) -> dict:
             warm.join()
         raise
     n_points = _object_points(cfg, module)
-    sampler = module.sampler(nfe=nfe, method=cfg.method)
     states, index, seconds, terms = [], [], 0.0, {"total": [], "erf": [], "spf": [], "srf": []}
     first_traj = None
     from tqdm.auto import tqdm
@@ -388,7 +415,7 @@ def sample(cfg: DictConfig) -> dict:
         path = write_trajectory_recording(paths["rerun"], obj.display_mesh, hand, traj,
                                           {k: getattr(e, k).cpu() for k in terms},
                                           per_grasp[: traj.shape[1]] if per_grasp else None, mode=cfg.rerun_mode,
-                                          times=torch.linspace(0, 1, traj.shape[0]))
+                                          times=torch.linspace(0, 1, traj.shape[0]), object_name=entries[0]["name"])
         summary["rerun"] = str(path)
     atomic_write_bytes(paths["summary"], (json.dumps(summary, indent=2) + "\n").encode())
     _print(summary)
@@ -398,7 +425,7 @@ def sample(cfg: DictConfig) -> dict:
 def _print(summary: dict) -> None:
     g = "none" if summary["guidance"] is None else summary["guidance"]["target"]
     print(f"\n== effgrasp-sample: {summary['n']} grasps for {summary['objects']} object(s), {summary['kind']} "
-          f"{summary['method'] if summary['kind'] == 'flow' else 'ancestral'} x {summary['nfe']} steps, "
+          f"{summary['method']} x {summary['nfe']} steps, "
           f"guidance={g.rsplit('.', 1)[-1]}")
     print(f"  time per grasp               {summary['ms_per_grasp']:9.1f} ms")
     for name, stats in summary["energy"].items():

@@ -20,6 +20,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
+from ..errors import ConfigError
 from .config import CONF_DIR, find_last_checkpoint, project_fallback, register_resolvers
 from .errors import USER_ERRORS, UserError, unwrap_instantiation_error
 from .sweep import end_job, in_multirun
@@ -140,12 +141,23 @@ def _check_trainer_limits(cfg: DictConfig) -> None:
 
 def _check_guidance(cfg: DictConfig, model) -> None:
     """Refuse, before training, a guidance the model's evaluation sampler cannot use: a
-    DDPM follows gradients (DGA), it has no velocity for the energy field to steer."""
+    DDPM follows gradients (DGA), it has no velocity for the energy field to steer. The
+    check is `effgrasp.flow.check_ddpm_guidance`, the one effgrasp-sample and the DDPM
+    sampler make."""
+    from effgrasp.flow import check_ddpm_guidance
+
     sampling = (cfg.get("callbacks") or {}).get("guided_sampling")
     target = str(((sampling or {}).get("guidance") or {}).get("_target_", ""))
-    if getattr(model, "kind", None) == "ddpm" and target.endswith("EnergyFieldGuidance"):
-        raise UserError("model=ddpm samples with guidance=gradient (DGA's) or guidance=none, not the energy-field "
-                        "guidance of the flow model; add guidance=gradient (as experiment=ddpm_baseline does)")
+    if getattr(model, "kind", None) != "ddpm" or not target:
+        return
+    try:
+        guidance_class = hydra.utils.get_class(target)
+    except Exception:  # an unknown _target_: building the callback reports it
+        return
+    try:
+        check_ddpm_guidance(guidance_class, subject="model=ddpm")
+    except ConfigError as exc:
+        raise UserError(str(exc)) from exc
 
 
 def _callbacks(cfg: DictConfig) -> list:

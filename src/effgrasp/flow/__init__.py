@@ -4,6 +4,7 @@ from .diffusion import (
     LOSS_TYPES,
     DiffusionResult,
     GaussianDiffusion,
+    check_ddpm_guidance,
     respaced_timesteps,
 )
 from .errors import NonFiniteSampleError
@@ -33,6 +34,7 @@ __all__ = [
     "ODEResult",
     "PathSample",
     "boltzmann_ratio",
+    "check_ddpm_guidance",
     "flow_matching_loss",
     "respaced_timesteps",
     "sample_ode",

@@ -27,9 +27,9 @@ import torch.nn.functional as F
 
 from ..errors import ConfigError
 from .gradient import GradientGuidance
-from .solvers import check_finite
+from .solvers import check_finite, check_output_shape
 
-__all__ = ["LOSS_TYPES", "DiffusionResult", "GaussianDiffusion", "respaced_timesteps"]
+__all__ = ["LOSS_TYPES", "DiffusionResult", "GaussianDiffusion", "check_ddpm_guidance", "respaced_timesteps"]
 
 LOSS_TYPES = ("l1", "l2")
 NoiseFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -52,6 +52,40 @@ class DiffusionResult:
     timesteps: torch.Tensor
     nfe_evaluations: int
     guidance_stats: list[dict[str, float]] = field(default_factory=list)
+
+
+def check_ddpm_guidance(guidance: object, subject: str = "a 'ddpm' model") -> None:
+    """Refuse a guidance the DDPM sampler cannot follow, with the fix.
+
+    The DDPM's ancestral steps shift the posterior mean along a guidance's unit
+    `direction` (DGA, `GradientGuidance`); the energy-field guidance steers a velocity,
+    which a DDPM does not have. One check for the library (`GaussianDiffusion.sample`)
+    and the CLIs (effgrasp-train before training, effgrasp-sample once the checkpoint's
+    kind is read), so that all say the same.
+
+    Args:
+        guidance: None (unguided: fine), a guidance class, a partial of one (what a
+            Hydra `_partial_: true` config builds) or a built guidance. A factory that is
+            not a class cannot be judged before it is called and passes.
+        subject: how the message names the model, e.g. "model=ddpm" or
+            "ckpt_path=x.ckpt (a 'ddpm' model)".
+
+    Raises:
+        ConfigError: a guidance without `.direction`, naming it and the settings that work.
+    """
+    if guidance is None:
+        return
+    func = getattr(guidance, "func", guidance)  # functools.partial -> what it builds
+    if isinstance(func, type):
+        ok, name = hasattr(func, "direction"), func.__name__
+    elif func is guidance:  # a built guidance object
+        ok, name = hasattr(guidance, "direction"), type(guidance).__name__
+    else:  # a factory function: its product is checked when it is built
+        return
+    if not ok:
+        raise ConfigError(f"{subject} samples with guidance=gradient (DGA's gradient guidance, a GradientGuidance "
+                          f"with .direction) or guidance=none, not {name} (the flow model's energy-field guidance "
+                          f"steers a velocity, which a DDPM has not); give guidance=gradient or guidance=none")
 
 
 def respaced_timesteps(num_steps: int, steps: int) -> torch.Tensor:
@@ -144,14 +178,13 @@ class GaussianDiffusion:
             final_transform: applied to the final samples.
 
         Raises:
-            ValueError: bad steps or shapes (before any evaluation).
+            ConfigError: bad steps, or a guidance without `.direction` (before any evaluation).
+            ValueError: x_T not (B, D), or a noise_fn output not shaped like x_T.
             NonFiniteSampleError: NaN / inf during sampling.
         """
         if x_T.dim() != 2:
             raise ValueError(f"x_T must be (B, D), got {tuple(x_T.shape)}")
-        if guidance is not None and not hasattr(guidance, "direction"):
-            raise TypeError(f"DDPM guidance must be a GradientGuidance (with .direction), got "
-                            f"{type(guidance).__name__}")
+        check_ddpm_guidance(guidance)
         ts = respaced_timesteps(self.num_steps, self.num_steps if steps is None else steps)
         abar = self.alphas_cumprod[ts]
         abar_prev = torch.cat([torch.ones(1, dtype=abar.dtype), abar[:-1]])
@@ -170,6 +203,8 @@ class GaussianDiffusion:
                 x_in = x.detach().requires_grad_(needs_grad)
                 eps = noise_fn(x_in, t_in)
                 n_eval += 1
+                if j == 0:  # a well-formed network keeps its shape: one check is enough
+                    check_output_shape(eps, x_in, "noise_fn")
                 check_finite(eps.detach(), j, float(t_in[0]), "noise network")
                 x0_hat = self.predict_x0(x_in, eps, n)
                 if clip_x0 is not None:

@@ -25,7 +25,7 @@ from ..errors import ConfigError
 from .errors import NonFiniteSampleError
 from .guidance import Guidance
 
-__all__ = ["METHODS", "ODEResult", "check_finite", "sample_ode"]
+__all__ = ["METHODS", "ODEResult", "check_finite", "check_output_shape", "sample_ode"]
 
 METHODS = ("euler", "heun")
 VelocityFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -58,6 +58,17 @@ def check_finite(x: torch.Tensor, step: int, t: float, source: str, detail: str 
     n_bad = int(bad.sum())
     if n_bad:
         raise NonFiniteSampleError(step, n_bad, x.shape[0], source, t, detail)
+
+
+def check_output_shape(out: torch.Tensor, x: torch.Tensor, name: str) -> None:
+    """Raise ValueError unless a model's output `out` is shaped like its input x (B, D).
+
+    Without it a (B, 5) output for (B, D) input ends in a bare broadcasting error, and
+    a (D,) or (1, D) one broadcasts silently into every sample's update.
+    """
+    if tuple(out.shape) != tuple(x.shape):
+        raise ValueError(f"{name} must return (B, D) = {tuple(x.shape)}, the shape of its input x, "
+                         f"got {tuple(out.shape)}")
 
 
 def _validate(x0: torch.Tensor, nfe: int, method: str) -> None:
@@ -98,7 +109,9 @@ def sample_ode(
         `ODEResult`.
 
     Raises:
-        ValueError: nfe < 1, unknown method, x0 not (B, D) (before any evaluation).
+        ConfigError: nfe not an integer >= 1 or an unknown method (before any evaluation).
+        ValueError: x0 not (B, D) (before any evaluation), or the first velocity_fn
+            output not shaped (B, D) like its input.
         NonFiniteSampleError: NaN / inf produced during sampling.
     """
     _validate(x0, nfe, method)
@@ -117,12 +130,16 @@ def sample_ode(
                 x_req = x.detach().requires_grad_(True)
                 v = velocity_fn(x_req, t)
                 n_eval += 1
+                if n_eval == 1:
+                    check_output_shape(v, x, "velocity_fn")
                 check_finite(v.detach(), step, t_val, "velocity network")
                 res = guidance(x_req, v, t, generator)
             v = v.detach()
         else:
             v = velocity_fn(x, t)
             n_eval += 1
+            if n_eval == 1:  # a well-formed function keeps its shape: one check is enough
+                check_output_shape(v, x, "velocity_fn")
             check_finite(v, step, t_val, "velocity network")
             if guidance is None:
                 return v

@@ -20,12 +20,13 @@ import lightning as L
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from ..errors import ConfigError, InputError
+from ..errors import InputError
+from ..flow.guidance import _check_range
 from ..nets import ObjectConditionedNet
 from ..nets.config import EncoderConfig, NetConfig, UNetConfig
-from ..sampling import GraspSampler
+from ..sampling import GraspSampler, check_count
 
-__all__ = ["GraspGenerationModule", "CHECKPOINT_FORMAT", "load_module", "net_from_config_dict"]
+__all__ = ["GraspGenerationModule", "CHECKPOINT_FORMAT", "checkpoint_kind", "load_module", "net_from_config_dict"]
 
 CHECKPOINT_FORMAT = "effgrasp.ckpt/1"
 
@@ -56,10 +57,9 @@ class GraspGenerationModule(L.LightningModule):
                  ema_decay: float | None = None, nfe: int = 100, method: str = "euler", clamp_joints: bool = True,
                  seed: int = 0) -> None:
         super().__init__()
-        if ema_decay is not None and not 0.0 < ema_decay < 1.0:
-            raise ConfigError(f"ema_decay must be in (0, 1) or null, got {ema_decay}")
-        if int(nfe) < 1:
-            raise ConfigError(f"nfe must be >= 1, got {nfe}")
+        if ema_decay is not None:
+            _check_range("ema_decay", ema_decay, lambda x: 0.0 < x < 1.0, "in (0, 1) or null")
+        check_count("nfe", nfe)
         # The optimiser and scheduler partials stay out of hparams: checkpoints then load
         # with torch.load(weights_only=True), which Lightning uses when resuming.
         self.save_hyperparameters(logger=False, ignore=["net", "optimizer", "scheduler"])
@@ -189,6 +189,36 @@ class GraspGenerationModule(L.LightningModule):
         return {}
 
 
+def _read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> tuple[dict, dict]:
+    """The checkpoint dict and its effgrasp record, checked (see `load_module` for the errors)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:
+        raise InputError(f"{path}: not a readable checkpoint ({exc})") from exc
+    meta = ckpt.get("effgrasp") if isinstance(ckpt, dict) else None
+    if not meta or meta.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"{path}: not an effgrasp checkpoint (no '{CHECKPOINT_FORMAT}' record)")
+    if meta.get("kind") not in ("flow", "ddpm"):
+        raise InputError(f"{path}: unknown model kind {meta.get('kind')!r}")
+    return ckpt, meta
+
+
+def checkpoint_kind(path: str | Path) -> str:
+    """The model kind ("flow" or "ddpm") of a checkpoint, without building the model.
+
+    Reading the file takes ~50 ms for the shipped 13 MB checkpoints (the network is not
+    built, no weights are copied), so a CLI can refuse settings the kind cannot sample
+    with before the slower work (hand, SDF kernel, meshes).
+
+    Raises:
+        FileNotFoundError, InputError: as `load_module`.
+    """
+    return _read_checkpoint(path)[1]["kind"]
+
+
 def load_module(path: str | Path, map_location: str | torch.device = "cpu") -> GraspGenerationModule:
     """Load a flow-matching or diffusion module from a checkpoint, whatever its config.
 
@@ -201,19 +231,8 @@ def load_module(path: str | Path, map_location: str | torch.device = "cpu") -> G
     from .flow_matching import FlowMatchingModule
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:
-        raise InputError(f"{path}: not a readable checkpoint ({exc})") from exc
-    meta = ckpt.get("effgrasp") if isinstance(ckpt, dict) else None
-    if not meta or meta.get("format") != CHECKPOINT_FORMAT:
-        raise InputError(f"{path}: not an effgrasp checkpoint (no '{CHECKPOINT_FORMAT}' record)")
-    classes = {"flow": FlowMatchingModule, "ddpm": DiffusionModule}
-    if meta["kind"] not in classes:
-        raise InputError(f"{path}: unknown model kind {meta['kind']!r}")
-    cls = classes[meta["kind"]]
+    ckpt, meta = _read_checkpoint(path, map_location)
+    cls = {"flow": FlowMatchingModule, "ddpm": DiffusionModule}[meta["kind"]]
     hparams = {k: v for k, v in ckpt.get("hyper_parameters", {}).items() if k not in ("optimizer", "scheduler")}
     module = cls(net=net_from_config_dict(meta["net_config"]), **hparams)
     module.on_load_checkpoint(ckpt)

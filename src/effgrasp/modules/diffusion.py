@@ -3,6 +3,8 @@ prediction with the same U-Net, L1 loss), sampled by ancestral steps (respaced).
 
 from __future__ import annotations
 
+import math
+import numbers
 from typing import Callable
 
 import torch
@@ -11,9 +13,32 @@ import torch.nn.functional as F
 from ..errors import ConfigError
 from ..flow import GaussianDiffusion
 from ..nets import ObjectConditionedNet
+from ..sampling import check_count, sampler_method
 from .base import GraspGenerationModule
 
 __all__ = ["DiffusionModule"]
+
+PHYSICS_TERMS = ("erf", "spf", "srf")
+
+
+def _check_physics_weights(weights: dict[str, float]) -> dict[str, float]:
+    """`weights` as a dict of finite, non-negative floats over DGA's terms, else a ConfigError.
+
+    Each value is tested for being a finite number >= 0 (not for `w < 0`, which a NaN
+    passes and a string breaks with a TypeError).
+    """
+    try:
+        items = dict(weights)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"physics_weights must be a mapping of {PHYSICS_TERMS} to weights, got {weights!r}") from exc
+    unknown = set(items) - set(PHYSICS_TERMS)
+    bad = {k: w for k, w in items.items()
+           if isinstance(w, bool) or not isinstance(w, numbers.Real) or not 0.0 <= float(w) < math.inf}
+    if unknown or bad:
+        raise ConfigError(f"physics_weights takes finite, non-negative 'erf', 'spf', 'srf', got {items}"
+                          + (f" (unknown: {sorted(unknown)})" if unknown else "")
+                          + (f" (not finite and >= 0: {sorted(bad)})" if bad else ""))
+    return {k: float(w) for k, w in items.items()}
 
 
 class DiffusionModule(GraspGenerationModule):
@@ -28,7 +53,13 @@ class DiffusionModule(GraspGenerationModule):
             state, as {"erf": w, "spf": w, "srf": w} (None: off, the default). They need
             the hand the states belong to (`hand_urdf`, default gymnasium-robotics MJCF).
         physics_points: object points per grasp used by those losses.
-        **kwargs: see `GraspGenerationModule` (`nfe` = respaced sampling steps).
+        nfe: respaced sampling steps, capped at num_steps (the capped value is stored).
+        method: "ancestral", the DDPM's only one ("euler", in older configs and
+            checkpoints, is read as it; "heun" is refused).
+        **kwargs: see `GraspGenerationModule`.
+
+    Raises:
+        ConfigError: a schedule, nfe, method, physics weight or point count out of range.
     """
 
     kind = "ddpm"
@@ -37,17 +68,25 @@ class DiffusionModule(GraspGenerationModule):
     def __init__(self, net: ObjectConditionedNet, num_steps: int = 100, beta_start: float = 1e-4,
                  beta_end: float = 1e-2, loss_type: str = "l1", optimizer: Callable | None = None,
                  scheduler: Callable | None = None, ema_decay: float | None = None, nfe: int = 100,
-                 method: str = "euler", clamp_joints: bool = True, seed: int = 0,
+                 method: str = "ancestral", clamp_joints: bool = True, seed: int = 0,
                  physics_weights: dict[str, float] | None = None, physics_points: int = 512,
                  hand_urdf: str | None = None) -> None:
+        # Built (and so checked) first: the cap on nfe below needs a valid num_steps.
+        diffusion = GaussianDiffusion(num_steps, beta_start, beta_end, loss_type)
+        check_count("nfe", nfe)
+        # "euler" is read as the default because conf/model/ddpm.yaml and the checkpoints
+        # written so far carry it, although a DDPM never ran it; heun (or any other) is refused.
+        sampler_method("ddpm", None if method == "euler" else method)
         super().__init__(net, optimizer=optimizer, scheduler=scheduler, ema_decay=ema_decay, nfe=min(nfe, num_steps),
-                         method=method, clamp_joints=clamp_joints, seed=seed)
-        self.diffusion = GaussianDiffusion(num_steps, beta_start, beta_end, loss_type)
-        if physics_weights is not None:
-            unknown = set(physics_weights) - {"erf", "spf", "srf"}
-            if unknown or any(w < 0 for w in physics_weights.values()):
-                raise ConfigError(f"physics_weights takes non-negative 'erf', 'spf', 'srf', got {dict(physics_weights)}")
-        self.physics_weights = dict(physics_weights) if physics_weights else None
+                         method="ancestral", clamp_joints=clamp_joints, seed=seed)
+        # save_hyperparameters read this __init__'s own arguments: store what is used (the
+        # capped nfe, the ancestral method), so hparams, checkpoints and sampler() agree.
+        self.hparams["nfe"] = min(nfe, num_steps)
+        self.hparams["method"] = "ancestral"
+        self.diffusion = diffusion
+        weights = _check_physics_weights(physics_weights) if physics_weights is not None else {}
+        self.physics_weights = weights or None  # {} is off, as None is
+        check_count("physics_points", physics_points)
         self._hand = None
 
     def _physics_loss(self, batch: dict, x0_hat: torch.Tensor, generator: torch.Generator) -> torch.Tensor:

@@ -10,6 +10,7 @@ import torch
 from ..errors import ConfigError
 from ..flow import LinearPath, flow_matching_loss
 from ..nets import ObjectConditionedNet
+from ..sampling import sampler_method
 from .base import GraspGenerationModule
 
 __all__ = ["FlowMatchingModule"]
@@ -23,6 +24,9 @@ class FlowMatchingModule(GraspGenerationModule):
         sigma_min: minimal noise of the linear path (paper: 1e-5).
         loss_reduction: "sum" (Eq. 5's squared norm over D, batch mean) or "mean".
         **kwargs: see `GraspGenerationModule`.
+
+    Raises:
+        ConfigError: an unknown method or loss_reduction, or a base setting out of range.
     """
 
     kind = "flow"
@@ -33,6 +37,7 @@ class FlowMatchingModule(GraspGenerationModule):
                  nfe: int = 100, method: str = "euler", clamp_joints: bool = True, seed: int = 0) -> None:
         super().__init__(net, optimizer=optimizer, scheduler=scheduler, ema_decay=ema_decay, nfe=nfe, method=method,
                          clamp_joints=clamp_joints, seed=seed)
+        sampler_method("flow", method)  # an unknown solver fails here, not at the first validation sampling
         if loss_reduction not in ("sum", "mean"):
             raise ConfigError(f"loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
         self.path = LinearPath(sigma_min)
