@@ -17,6 +17,7 @@ from typing import Callable
 
 import lightning as L
 import torch
+from lightning.pytorch.utilities import rank_zero_warn
 
 from effgrasp.energy import PhysicsEnergy
 from effgrasp.io.grasps import load_object, save_grasps
@@ -73,6 +74,18 @@ class GuidedSamplingCallback(L.Callback):
         if entry["name"] not in self._objects:
             self._objects[entry["name"]] = load_object(entry, n_points=2048)
         return self._objects[entry["name"]].to(device)
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        # The DGA datasets' states are poses of DGA's URDF hand; posed on the MJCF hand
+        # they put the thumb and the wrist elsewhere, and every val/ figure is of other grasps.
+        dm = getattr(trainer, "datamodule", None)
+        convention = getattr(dm, "hand_convention", None)
+        if convention == "dga_urdf" and self.hand_urdf is None:
+            rank_zero_warn(f"guided_sampling: {type(dm).__name__}'s states are in DGA's ShadowHand URDF convention "
+                           f"(the last thumb joint has the opposite sign, the root frame differs) and are posed here "
+                           f"on the gymnasium-robotics MJCF hand: the logged energies and simulated metrics are of "
+                           f"other grasps. Set callbacks.guided_sampling.hand_urdf to DGA's URDF for the energies "
+                           f"(docs/datasets.md, 'Hand convention')")
 
     @torch.no_grad()
     @guarded("guided_sampling")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 
 import lightning as L
+from lightning.pytorch.utilities import rank_zero_warn
 
 from .common import announce, guarded, shared_results
 
@@ -45,6 +46,24 @@ class SimulationEvalCallback(L.Callback):
         self.engine, self.engine_settings = engine, dict(engine_settings or {})
         self.latest: dict | None = None
         self._done_epoch: int | None = None
+        self._skipped_hand: str | None = None
+
+    def _simulable(self, samples: dict) -> bool:
+        """False (with one warning per run) when the samples belong to a hand the
+        evaluators do not simulate: a DGA dataset run with `hand_urdf`. Evaluating them
+        failed every evaluation epoch with the same error."""
+        from effgrasp.sim.evaluate import SIMULATED_HAND
+
+        hand = samples.get("hand")
+        name = hand.record().get("name") if hand is not None else None
+        if name in (None, SIMULATED_HAND):
+            return True
+        if self._skipped_hand != name:
+            self._skipped_hand = name
+            rank_zero_warn(f"sim_eval: the sampled grasps are states of the hand {name!r} (hand_urdf); the "
+                           f"evaluators simulate {SIMULATED_HAND!r} only, so no val/suc6 is logged in this run "
+                           f"(docs/datasets.md, 'Hand convention')")
+        return False
 
     @guarded("sim_eval")
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -55,6 +74,8 @@ class SimulationEvalCallback(L.Callback):
         if samples is None:
             return
         if self._done_epoch == trainer.current_epoch:
+            return
+        if not self._simulable(samples):
             return
         protocol = SimProtocol(**self.protocol)
         results = {}

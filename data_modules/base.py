@@ -12,10 +12,27 @@ Batch (dict), for batch size B, P object points, D = 33 (`rotation: state`) or 2
 - `object_name` (list of B str), `object_index` (B,), `scale` (B,);
 - `cloud_group` (B,) long: items with the same value carry the very same `points` and
   `normals` (training with `grasps_per_cloud > 1`), so a module encodes each cloud once.
+
+Scale. Each grasp stores its object's `scale`; a dataset says how it applies
+(`point_scale`): "multiply" (DexGraspNet: geometry = file x scale), "divide"
+(UniDexGrasp, RealDex: geometry = file / scale) or "ignore" (DexGRAB, MultiDex: the files
+are the object). Assumption: a dataset's mesh files and its point-cloud file are at the
+same base scale, so the mesh must get exactly the transform the cloud gets.
+`scale_factor` is the one place that turns (convention, stored scale) into that factor;
+the clouds of the batches, `object_points` and `ObjectEntry.scale` (which multiplies
+the mesh's vertices wherever a mesh is loaded) all come from it.
+
+Checks before any work (`check_files`): the root is a folder, the grasp, point-cloud and
+split files exist, and so does the mesh of every split object with grasps. `setup` logs
+one warning for each of: listed objects without grasps, grasps of objects on no split
+list (unused), objects on both the train list and an evaluation list (`checks`). A
+loader of an empty split (training, validation or testing) raises `InputError`, naming
+the split and the objects its list names.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -37,11 +54,34 @@ from effgrasp.hand.normalization import (
 from effgrasp.hand.rotation import rot6d_to_matrix
 from effgrasp.io.dga import GraspRecords, read_dga_grasps, read_object_pcds, read_split_json
 
-__all__ = ["GraspDataModule", "GraspDataset", "EpochSampler", "DatasetError", "ObjectEntry", "ROTATION_MODES", "BOUNDS"]
+from .checks import SPLITS, check_meshes, check_splits, empty_split_error
+
+__all__ = ["GraspDataModule", "GraspDataset", "EpochSampler", "DatasetError", "ObjectEntry", "ROTATION_MODES",
+           "BOUNDS", "HAND_CONVENTIONS", "POINT_SCALES", "scale_factor"]
 
 ROTATION_MODES = ("state", "object")
 BOUNDS = ("hand", "dga", "data")
-SPLITS = ("train", "val", "test")
+POINT_SCALES = ("multiply", "divide", "ignore")
+HAND_CONVENTIONS = ("dga_urdf", "gymnasium_mjcf")
+
+
+def scale_factor(point_scale: str, scale: float) -> float:
+    """The factor that takes a dataset's files (cloud and mesh alike) to the grasp's object.
+
+    Args:
+        point_scale: the dataset's convention, one of `POINT_SCALES`.
+        scale: the grasp's stored `scale`.
+
+    Returns:
+        scale ("multiply"), 1 / scale ("divide") or 1.0 ("ignore").
+    """
+    if point_scale == "multiply":
+        return float(scale)
+    if point_scale == "divide":
+        return 1.0 / float(scale)
+    if point_scale == "ignore":
+        return 1.0
+    raise ValueError(f"point_scale must be one of {POINT_SCALES}, got {point_scale!r}")
 
 
 class DatasetError(FileNotFoundError):
@@ -53,9 +93,12 @@ class ObjectEntry:
     """One object of a split, as callbacks and evaluators need it.
 
     Attributes:
-        name: object name as in the grasp file.
-        mesh_path: its mesh (may not exist for datasets shipped without meshes).
-        scale: scale to apply to the mesh (the first grasp's scale for that object).
+        name: object name as in the grasp file, or ``{name}@{factor:g}`` for one of the
+            scales of an object whose grasps come at several.
+        mesh_path: its mesh (None for datasets without mesh files).
+        scale: factor that multiplies the mesh file's vertices: `scale_factor` of the
+            dataset's convention and the grasps' stored scale, i.e. the very factor
+            their point cloud gets (`object_points` takes it too).
         recipe: for procedural objects, {"family", "seed"} (None otherwise).
     """
 
@@ -100,12 +143,15 @@ class GraspDataset(Dataset):
         return int(self.indices.shape[0])
 
     def _scaled_cloud(self, name: str, scale: float) -> torch.Tensor:
+        """(N, 3|6) cloud of `name` for a grasp whose stored scale is `scale`."""
+        return self._cloud_times(name, scale_factor(self.point_scale, scale))
+
+    def _cloud_times(self, name: str, factor: float) -> torch.Tensor:
+        """(N, 3|6) cloud of `name` with its points multiplied by `factor` (normals kept)."""
         cloud = self.clouds[name]
-        if self.point_scale == "multiply":
-            return torch.cat([cloud[:, :3] * scale, cloud[:, 3:]], dim=1)
-        if self.point_scale == "divide":
-            return torch.cat([cloud[:, :3] / scale, cloud[:, 3:]], dim=1)
-        return cloud
+        if factor == 1.0:
+            return cloud
+        return torch.cat([cloud[:, :3] * factor, cloud[:, 3:]], dim=1)
 
     def __getitem__(self, i: int | tuple[int, int]) -> dict:
         # `EpochSampler` encodes the epoch into the index (epoch * len + i) so that the
@@ -232,14 +278,18 @@ class GraspDataModule(L.LightningDataModule):
     """Base of every grasp dataset: reads DGA-layout files under `root`.
 
     Subclasses set the class variables and may override `grasp_file`, `split_objects`,
-    `mesh_path` and `read_records`.
+    `mesh_path`, `read_records` and `unlisted_ok`.
 
     Args:
-        root: dataset folder (the user's; nothing is written into it).
+        root: dataset folder (the user's; nothing is written into it). `~` is expanded and
+            a relative path made absolute here, so grasp files written from this module
+            name meshes that other folders can find.
         num_points: object points per item (DGA: 2048).
         rotation: "state" (33-D, the paper) or "object" (27-D, DGA: object rotated by R^T).
         bounds: normalisation bounds: "hand" (ShadowHand joint limits, +-0.3 m),
-            "dga" (DGA's fixed bounds), or "data" (the training states' range + 5 %).
+            "dga" (DGA's fixed bounds; with `rotation: state` the translation's are
+            +-0.53 m, the reach of DGA's object-frame box under any rotation), or "data"
+            (the training states' range + 5 %).
         batch_size: training batch size (DGA: 128).
         eval_batch_size: validation/test batch size (default: batch_size).
         num_workers: DataLoader workers.
@@ -251,23 +301,38 @@ class GraspDataModule(L.LightningDataModule):
             that share one point subset, so the encoder (most of a training step's time)
             runs once per group (1: every grasp its own subset, DGA's way). Needs
             `rotation: state`: object mode rotates each grasp's cloud differently.
+        hand_convention: whose hand the states pose (`HAND_CONVENTIONS`; None: the
+            dataset's, `hand_convention` below): "gymnasium_mjcf" for files in a DGA
+            layout that were made on the simulated hand.
     """
 
     name: ClassVar[str] = "base"
     #: Where the files come from, for error messages.
     source_hint: ClassVar[str] = ""
-    #: How the per-grasp `scale` applies to the stored point clouds.
+    #: How the per-grasp `scale` applies to the stored point clouds and meshes (`scale_factor`).
     point_scale: ClassVar[str] = "multiply"
+    #: Where the meshes are, relative to root, for messages ("" for datasets without mesh files).
+    mesh_pattern: ClassVar[str] = ""
     grasp_layout: ClassVar[str] = "dict"
     pcd_file: ClassVar[str] = "object_pcds_nors.pkl"
     split_file: ClassVar[str | None] = "grasp.json"
     default_bounds: ClassVar[str] = "dga"
+    #: Whose hand the states pose: "dga_urdf" (DGA's ShadowHand URDF, the five benchmark
+    #: datasets: the last thumb joint has the other sign and the root frame differs) or
+    #: "gymnasium_mjcf" (the simulated hand; the synthetic dataset). Callbacks warn and
+    #: exports label their grasps by it (docs/datasets.md, "Hand convention").
+    hand_convention: ClassVar[str] = "dga_urdf"
 
     def __init__(self, root: str | Path, num_points: int = 2048, rotation: str = "state", bounds: str | None = None,
                  batch_size: int = 128, eval_batch_size: int | None = None, num_workers: int = 0, seed: int = 0,
                  val_split: str = "test", downsample: bool = True, max_grasps_per_object: int | None = None,
-                 grasps_per_cloud: int = 1) -> None:
+                 grasps_per_cloud: int = 1, hand_convention: str | None = None) -> None:
         super().__init__()
+        if hand_convention is not None:
+            if hand_convention not in HAND_CONVENTIONS:
+                raise ConfigError(f"data.hand_convention must be one of {HAND_CONVENTIONS} or null, "
+                                  f"got {hand_convention!r}")
+            self.hand_convention = hand_convention  # files in this layout made on another hand
         if int(grasps_per_cloud) < 1:
             raise ConfigError(f"data.grasps_per_cloud must be >= 1, got {grasps_per_cloud}")
         if int(grasps_per_cloud) > 1 and rotation != "state":
@@ -282,7 +347,10 @@ class GraspDataModule(L.LightningDataModule):
             raise ConfigError(f"data.val_split must be one of {SPLITS}, got {val_split!r}")
         if int(num_points) < 1 or int(batch_size) < 1:
             raise ConfigError(f"num_points and batch_size must be >= 1, got {num_points}, {batch_size}")
-        self.root = Path(root).expanduser() if root is not None else None
+        if max_grasps_per_object is not None and int(max_grasps_per_object) < 1:
+            raise ConfigError(f"data.max_grasps_per_object must be >= 1 or null, got {max_grasps_per_object}")
+        # Absolute (not resolved: a symlinked dataset folder keeps the name the user gave).
+        self.root = Path(os.path.abspath(Path(root).expanduser())) if root is not None else None
         self.num_points = int(num_points)
         self.rotation = rotation
         self.bounds = bounds
@@ -295,7 +363,10 @@ class GraspDataModule(L.LightningDataModule):
         self.max_grasps_per_object = max_grasps_per_object
         self.grasps_per_cloud = int(grasps_per_cloud)
         self.records: GraspRecords | None = None
+        self._read: GraspRecords | None = None  # the grasp file, read once by check_files or setup
         self.splits: dict[str, list[str]] = {}
+        self.val_from = "val"  # the split list validation uses (set by setup)
+        self._entry_objects: dict[str, str] = {}  # ObjectEntry.name -> the dataset's object name
         self.datasets: dict[str, GraspDataset] = {}
 
     # ---------------------------------------------------------------- dataset-specific hooks
@@ -330,7 +401,18 @@ class GraspDataModule(L.LightningDataModule):
         return None
 
     def read_records(self) -> GraspRecords:
-        return read_dga_grasps(self.grasp_file(), layout=self.grasp_layout)
+        # A missing scale may default to 1 only where the convention ignores it.
+        return read_dga_grasps(self.grasp_file(), layout=self.grasp_layout,
+                               require_scale=self.point_scale != "ignore")
+
+    def unlisted_ok(self) -> set[str]:
+        """Objects with grasps left off the split lists on purpose (no warning for them)."""
+        return set()
+
+    def _records_once(self) -> GraspRecords:
+        if self._read is None:
+            self._read = self.read_records()
+        return self._read
 
     # ---------------------------------------------------------------- set-up
     @property
@@ -338,13 +420,27 @@ class GraspDataModule(L.LightningDataModule):
         return 33 if self.rotation == "state" else 27
 
     def check_files(self) -> None:
-        """Raise `DatasetError` naming what is missing and where the dataset comes from."""
+        """Check, before any training, everything the run will read from root.
+
+        The grasp file is read here (once; `setup` reuses it) to know which objects have
+        grasps; then every mesh of a split object with grasps is stat'ed, so a missing mesh
+        fails now rather than at the first evaluation, epochs later.
+
+        Raises:
+            DatasetError: no root, a root that is not a folder, a missing dataset file;
+                the message names what was expected and where the dataset comes from.
+            InputError: a malformed grasp file, or missing mesh files (the first few and
+                how many).
+        """
         hint = f" {self.source_hint}" if self.source_hint else ""
         expected = ", ".join(self.expected_relpaths())
         env = f"EFFGRASP_{self.name.upper()}_ROOT"
         if self.root is None:
             raise DatasetError(f"{self.name}: no data root is set; expected a folder with {expected}. "
                                f"Set data.root=/path/to/{self.name} (or the environment variable {env}).{hint}")
+        if self.root.is_file():
+            raise DatasetError(f"{self.name}: data root {self.root} is a file; a folder was expected, with "
+                               f"{expected}. Set data.root=/path/to/{self.name}.{hint}")
         if not self.root.is_dir():
             raise DatasetError(f"{self.name}: data root {self.root} does not exist; expected a folder with "
                                f"{expected}. Set data.root=/path/to/{self.name}.{hint}")
@@ -352,6 +448,10 @@ class GraspDataModule(L.LightningDataModule):
         if missing:
             raise DatasetError(f"{self.name}: missing under {self.root}: {', '.join(missing)} "
                                f"(expected {expected}).{hint}")
+        self._check_meshes()
+
+    def _check_meshes(self) -> None:
+        check_meshes(self)
 
     def _bounds(self, train_states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.bounds == "hand":
@@ -361,8 +461,16 @@ class GraspDataModule(L.LightningDataModule):
             lower, upper = hand.lower.cpu(), hand.upper.cpu()
         elif self.bounds == "dga":
             ones = torch.ones(6)
-            lower = torch.cat([torch.tensor(DGA_TRANSLATION_LOWER), -ones, torch.tensor(DGA_JOINT_LOWER)])
-            upper = torch.cat([torch.tensor(DGA_TRANSLATION_UPPER), ones, torch.tensor(DGA_JOINT_UPPER)])
+            t_lower, t_upper = torch.tensor(DGA_TRANSLATION_LOWER), torch.tensor(DGA_TRANSLATION_UPPER)
+            if self.rotation == "state":
+                # DGA's translation bounds are of R^T t (its object-rotated frame); the 33-D
+                # state holds t itself, which can point anywhere. The cube of the farthest
+                # corner's distance holds every rotation of DGA's box (with the box itself,
+                # in-box translations of rotated grasps normalised to -2.9 .. 6.0).
+                reach = torch.maximum(t_lower.abs(), t_upper.abs()).norm()
+                t_lower, t_upper = -reach.expand(3), reach.expand(3)
+            lower = torch.cat([t_lower, -ones, torch.tensor(DGA_JOINT_LOWER)])
+            upper = torch.cat([t_upper, ones, torch.tensor(DGA_JOINT_UPPER)])
         else:
             lo, hi = train_states.min(dim=0).values, train_states.max(dim=0).values
             pad = 0.05 * (hi - lo).clamp_min(1e-3)
@@ -383,7 +491,7 @@ class GraspDataModule(L.LightningDataModule):
         if self.datasets:
             return
         self.check_files()
-        records = self.read_records()
+        records = self._records_once()
         pcd_path = self.pcd_path()
         clouds = read_object_pcds(pcd_path)
         splits = self.split_objects()
@@ -400,14 +508,15 @@ class GraspDataModule(L.LightningDataModule):
                 keep[i] = seen[n] <= self.max_grasps_per_object
         self.records = records
         self.splits = {k: v for k, v in splits.items() if k in SPLITS}
+        val_from = "val"
         if "val" not in self.splits:
-            self.splits["val"] = self.splits[self.val_split] if self.val_split != "val" else self.splits["test"]
+            val_from = self.val_split if self.val_split != "val" else "test"
+            self.splits["val"] = self.splits[val_from]
+        self.val_from = val_from
+        check_splits(self, records, val_from)
         object_names = sorted(set(records.object_names))
         self.object_index = {n: i for i, n in enumerate(object_names)}
         index_of = {k: np.nonzero(np.isin(names, v) & keep)[0] for k, v in self.splits.items()}
-        if len(index_of["train"]) == 0:
-            raise InputError(f"{records.source}: no grasp belongs to the train split "
-                             f"({len(self.splits['train'])} objects listed)")
         train_states = records.states[index_of["train"]]
         if self.rotation == "object":
             train_states_b = self._object_frame_states(train_states)
@@ -424,6 +533,8 @@ class GraspDataModule(L.LightningDataModule):
         if not self.datasets:
             self.setup()
         dataset = self.datasets[split]
+        if len(dataset) == 0:  # Lightning would only say "Total length of DataLoader is zero"
+            raise empty_split_error(self, split)
         sampler = None
         if shuffle:
             g = self.grasps_per_cloud
@@ -450,27 +561,62 @@ class GraspDataModule(L.LightningDataModule):
         return denormalize(x, self.lower.to(x.device), self.upper.to(x.device))
 
     def objects(self, split: str = "test") -> list[ObjectEntry]:
-        """The objects of a split (name, mesh path, scale), in name order."""
+        """The objects of a split (name, mesh path, scale), one per object and scale.
+
+        An object whose grasps come at several scales (DexGraspNet's releases hold each
+        object at several) is one entry per scale, named ``{name}@{factor:g}``, since its
+        grasps hold on that size only. Entries come by scale rank, then name: every object
+        at its smallest scale first, so the first k entries are k distinct objects.
+        """
+        return self.objects_of_grasps(split)[0]
+
+    def objects_of_grasps(self, split: str = "test") -> tuple[list[ObjectEntry], np.ndarray]:
+        """`objects(split)` and, for each grasp of the split (`datasets[split].indices`
+        order), the index of its entry: (len(split),) int."""
         if not self.datasets:
             self.setup()
-        out = []
         ds = self.datasets[split]
-        first: dict[str, int] = {}
-        for gi in ds.indices:
-            first.setdefault(self.records.object_names[int(gi)], int(gi))
-        for name in sorted(first):
+        names = self.records.object_names
+        # Keyed by the factor rounded to 1e-9, so float noise in a stored scale does not
+        # split one size into two entries.
+        keys = [(names[int(gi)], round(scale_factor(self.point_scale, float(self.records.scales[int(gi)])), 9))
+                for gi in ds.indices]
+        scales: dict[str, list[float]] = {}
+        for name, factor in keys:
+            scales.setdefault(name, [])
+            if factor not in scales[name]:
+                scales[name].append(factor)
+        order = sorted(((rank, name, factor) for name, fs in scales.items() for rank, factor in enumerate(sorted(fs))))
+        out, index_of = [], {}
+        for _, name, factor in order:
+            entry_name = name if len(scales[name]) == 1 else f"{name}@{factor:g}"
+            self._entry_objects[entry_name] = name
+            index_of[(name, factor)] = len(out)
             mesh = self.mesh_path(name)
-            out.append(ObjectEntry(name=name, mesh_path=str(mesh) if mesh is not None else None,
-                                   scale=float(self.records.scales[first[name]]), recipe=self.object_recipe(name)))
-        return out
+            out.append(ObjectEntry(name=entry_name, mesh_path=str(mesh) if mesh is not None else None,
+                                   scale=factor, recipe=self.object_recipe(name)))
+        return out, np.asarray([index_of[k] for k in keys], dtype=np.int64)
 
     def object_points(self, name: str, scale: float, n: int | None = None, seed: int = 0) -> tuple[torch.Tensor,
                                                                                                  torch.Tensor]:
-        """A fixed (n, 3) point / normal subset of one object at `scale` (for sampling)."""
+        """A fixed (n, 3) point / normal subset of one object (for sampling).
+
+        Args:
+            name: object name, or an `ObjectEntry.name` (``{name}@{factor:g}``).
+            scale: the factor that multiplies the file's points: `ObjectEntry.scale`, the
+                same one its mesh gets (not the grasp's stored scale).
+            n: points (default `num_points`).
+            seed: seed of the subset.
+
+        Returns:
+            points, normals: (n, 3) each.
+        """
         if not self.datasets:
             self.setup()
         ds = self.datasets["train"]
-        cloud = ds._scaled_cloud(name, scale)
+        if name not in self._entry_objects and "@" in name:
+            self.objects("train"), self.objects("val"), self.objects("test")  # entry names of every split
+        cloud = ds._cloud_times(self._entry_objects.get(name, name), float(scale))
         n = n or self.num_points
         gen = torch.Generator().manual_seed(seed)
         pick = torch.randperm(cloud.shape[0], generator=gen)[:n] if cloud.shape[0] >= n else \
@@ -479,12 +625,21 @@ class GraspDataModule(L.LightningDataModule):
         return sub[:, :3].contiguous(), (sub[:, 3:6] if sub.shape[1] >= 6 else torch.zeros_like(sub[:, :3])).contiguous()
 
     def describe(self) -> dict:
-        """Counts per split, for logs and `effgrasp-data inspect`."""
+        """Counts per split, for logs and `effgrasp-data inspect`.
+
+        Returns:
+            {"name", "root", "rotation", "bounds", "state_dim", "splits": {split:
+            {"objects": objects with grasps, "listed": objects on its list, "grasps": n}}}.
+        """
         if not self.datasets:
             self.setup()
+        splits = {}
+        for k, ds in self.datasets.items():
+            names = self.records.object_names
+            splits[k] = {"objects": len({names[int(g)] for g in ds.indices}), "listed": len(self.splits[k]),
+                         "grasps": len(ds)}
         return {"name": self.name, "root": str(self.root), "rotation": self.rotation, "bounds": self.bounds,
-                "state_dim": self.state_dim,
-                "splits": {k: {"objects": len(self.splits[k]), "grasps": len(v)} for k, v in self.datasets.items()}}
+                "state_dim": self.state_dim, "splits": splits}
 
 
 def collate_grasps(items: list[dict]) -> dict:

@@ -6,14 +6,22 @@ Users bring the files; each module reads one dataset's layout from `root`
 | dataset | grasp file | split | point clouds vs. `scale` | meshes |
 |---|---|---|---|---|
 | DexGraspNet | dexgraspnet_shadowhand_downsample.pt | grasp.json | multiplied | obj_scale_urdf/{name}.obj |
-| UniDexGrasp | unidexgrasp_shadowhand[_downsample].pt | grasp.json | divided | obj_scale_urdf/{name}.obj |
+| UniDexGrasp | unidexgrasp_shadowhand[_downsample].pt | grasp.json | divided | obj_scale_urdf/{name}.obj or DFCData/obj_scale_urdf/{name}.obj |
 | RealDex | realdex_shadowhand[_downsample].pt | grasp.json | divided (x 1/scale) | meshdata/{name}.obj |
 | DexGRAB | DexGRAB_shadowhand_downsample.pt | fixed lists | ignored | contact_meshes/{name}.ply |
 | MultiDex | shadowhand/shadowhand[_downsample].pt | fixed 48/10 lists | ignored | object/{set}/{obj}/{obj}.stl |
 
-States are meaningful with DGA's ShadowHand URDF (`sr_grasp_description`), whose joints
-and root frame differ from the gymnasium-robotics MJCF: pass its URDF to the hand
-(`ShadowHand(urdf_path=...)`) for guidance and evaluation on these datasets.
+Meshes are assumed to be at the same base scale as the point-cloud file: the mesh of an
+object gets exactly the factor its cloud gets (`base.scale_factor`: scale, 1 / scale or
+1), so `ObjectEntry.scale` is that factor, not the stored `scale`. A `scale` field is
+required in every grasp of the datasets that apply it (DexGraspNet, UniDexGrasp,
+RealDex). Layouts in full: docs/datasets.md.
+
+States are meaningful with DGA's ShadowHand URDF (`sr_grasp_description`), whose last
+thumb joint and root frame differ from the gymnasium-robotics MJCF (`hand_convention =
+"dga_urdf"`): pass its URDF to the hand (`ShadowHand(urdf_path=...)`) for guidance. The
+simulators run the MJCF hand only, so these grasps are not simulated (docs/datasets.md,
+"Hand convention").
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ class DexGraspNetDataModule(GraspDataModule):
     name = "dexgraspnet"
     source_hint = _DGA_HINT
     point_scale = "multiply"
+    mesh_pattern = "obj_scale_urdf/{name}.obj"
 
     def grasp_relpath(self) -> str:
         return "dexgraspnet_shadowhand_downsample.pt"
@@ -50,17 +59,24 @@ class DexGraspNetDataModule(GraspDataModule):
 
 
 class UniDexGraspDataModule(GraspDataModule):
-    """UniDexGrasp (DGA's ShadowHand release)."""
+    """UniDexGrasp (DGA's ShadowHand release).
+
+    Meshes: `<root>/obj_scale_urdf/{name}.obj`, or where DGA's release keeps them,
+    `<root>/DFCData/obj_scale_urdf/{name}.obj` (the first that has the file).
+    """
 
     name = "unidexgrasp"
     source_hint = _DGA_HINT
     point_scale = "divide"
+    mesh_pattern = "obj_scale_urdf/{name}.obj or DFCData/obj_scale_urdf/{name}.obj"
 
     def grasp_relpath(self) -> str:
         return "unidexgrasp_shadowhand_downsample.pt" if self.downsample else "unidexgrasp_shadowhand.pt"
 
     def mesh_path(self, name: str) -> Path:
-        return self.root / "obj_scale_urdf" / f"{name}.obj"
+        direct = self.root / "obj_scale_urdf" / f"{name}.obj"
+        nested = self.root / "DFCData" / "obj_scale_urdf" / f"{name}.obj"
+        return nested if not direct.is_file() and nested.is_file() else direct
 
 
 class RealDexDataModule(GraspDataModule):
@@ -69,6 +85,7 @@ class RealDexDataModule(GraspDataModule):
     name = "realdex"
     source_hint = _DGA_HINT
     point_scale = "divide"
+    mesh_pattern = "meshdata/{name}.obj"
 
     def grasp_relpath(self) -> str:
         return "realdex_shadowhand_downsample.pt" if self.downsample else "realdex_shadowhand.pt"
@@ -83,6 +100,7 @@ class DexGRABDataModule(GraspDataModule):
     name = "dexgrab"
     source_hint = _DGA_HINT
     point_scale = "ignore"
+    mesh_pattern = "contact_meshes/{name}.ply"
     split_file = None
     TRAIN: ClassVar[tuple[str, ...]] = (
         "fryingpan", "binoculars", "mug", "bowl", "phone", "hand", "doorknob", "spheresmall", "pyramidlarge",
@@ -113,6 +131,7 @@ class MultiDexDataModule(GraspDataModule):
     source_hint = _DGA_HINT
     point_scale = "ignore"
     grasp_layout = "multidex"
+    mesh_pattern = "object/{set}/{obj}/{obj}.stl (name '{set}+{obj}')"
     split_file = None
     TRAIN: ClassVar[tuple[str, ...]] = tuple(
         [f"contactdb+{n}" for n in (

@@ -60,6 +60,7 @@ class SyntheticDataModule(GraspDataModule):
     source_hint = "Rebuild it with `effgrasp-data synth --out DIR` (or `git checkout data/synthetic`)."
     point_scale = "multiply"
     default_bounds = "hand"
+    hand_convention = "gymnasium_mjcf"  # made on the simulated hand (effgrasp.synth)
 
     def __init__(self, root: str | Path | None = None, cache_dir: str | Path | None = None, val_split: str = "val",
                  families: list[str] | None = None, exclude_families: list[str] | None = None, **kwargs) -> None:
@@ -68,6 +69,7 @@ class SyntheticDataModule(GraspDataModule):
         self._recipes: dict[str, dict] | None = None
         self.families = list(families) if families is not None else None
         self.exclude_families = list(exclude_families or [])
+        self._filtered_out: set[str] = set()
 
     def grasp_relpath(self) -> str:
         from effgrasp.synth.build import GRASP_FILE
@@ -113,7 +115,12 @@ class SyntheticDataModule(GraspDataModule):
                 raise ConfigError(f"data.families / data.exclude_families: unknown family {name!r}; "
                                   f"{self.root} has {', '.join(known)}")
         keep = set(self.families if self.families is not None else known) - set(self.exclude_families)
+        self._filtered_out = {n for n, r in recipes.items() if r["family"] not in keep}
         return {k: [n for n in v if recipes[n]["family"] in keep] for k, v in splits.items()}
+
+    def unlisted_ok(self) -> set[str]:
+        """The objects the family filter leaves out: unused on purpose, no warning."""
+        return self._filtered_out
 
     def mesh_path(self, name: str) -> None:
         return None

@@ -81,3 +81,30 @@ def test_simulation_callback_logs_paper_metrics(tmp_path, data_root) -> None:
         assert key in trainer.callback_metrics, key
     assert 0.0 <= float(trainer.callback_metrics["val/suc6"]) <= 100.0
     assert (tmp_path / "samples" / "epoch001_guided.metrics.json").is_file()
+
+
+def test_grasps_of_another_hand_are_not_simulated_and_dga_states_on_the_mjcf_hand_are_flagged() -> None:
+    """Bugs: with hand_urdf (DGA's datasets) every evaluation epoch failed in the evaluator
+    with the same error; without it the DGA states were posed on the MJCF hand silently."""
+    from types import SimpleNamespace
+
+    from effgrasp.sim.evaluate import SIMULATED_HAND
+
+    def samples(name: str) -> dict:
+        return {"hand": SimpleNamespace(record=lambda: {"name": name})}
+
+    sim = SimulationEvalCallback(workers=1)
+    assert sim._simulable(samples(SIMULATED_HAND))
+    with pytest.warns(UserWarning, match="simulate 'shadowhand_gymnasium_robotics' only"):
+        assert not sim._simulable(samples("shadowhand"))
+    assert not sim._simulable(samples("shadowhand"))  # warned once per run, not every epoch
+
+    trainer = SimpleNamespace(datamodule=SimpleNamespace(hand_convention="dga_urdf"))
+    with pytest.warns(UserWarning, match="DGA's ShadowHand URDF convention"):
+        _sampling().setup(trainer, None, "fit")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _sampling(hand_urdf="dga.urdf").setup(trainer, None, "fit")  # the user said which hand
+        _sampling().setup(SimpleNamespace(datamodule=SimpleNamespace(hand_convention="gymnasium_mjcf")), None, "fit")

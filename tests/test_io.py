@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -121,3 +123,51 @@ def test_a_grasp_file_pins_its_mesh_file(tmp_path) -> None:
     with pytest.raises(MeshError, match="obj.obj: the mesh file has changed since the grasps of object 'box'"):
         load_object(entry, n_points=64)
     load_object({k: v for k, v in entry.items() if k != "mesh_sha256"}, n_points=64)  # the way out it names
+
+
+# ---------------------------------------------------------------- DGA-layout grasp files
+def _dga_file(tmp_path: Path, scale_values: list) -> Path:
+    from effgrasp.io.dga import write_dga_grasps
+
+    n = len(scale_values)
+    states = torch.zeros(n, 33)
+    states[:, 3] = states[:, 7] = 1.0
+    path = tmp_path / "dga.pt"
+    write_dga_grasps(path, states, ["obj"] * n, [1.0] * n)
+    data = torch.load(path, weights_only=False)
+    for entry, value in zip(data["metadata"], scale_values):
+        if value is None:
+            entry.pop("scale")
+        else:
+            entry["scale"] = value
+    torch.save(data, path)
+    return path
+
+
+def test_dga_scales_keep_the_files_values(tmp_path):
+    from effgrasp.io.dga import read_dga_grasps
+
+    path = _dga_file(tmp_path, [torch.tensor(0.12), np.float32(0.08), 0.1, torch.tensor([1.5], dtype=torch.float64)])
+    scales = read_dga_grasps(path).scales
+    assert scales.dtype == torch.float64
+    assert [float(s) for s in scales] == [0.12, 0.08, 0.1, 1.5]  # not 0.11999999731779099
+
+
+@pytest.mark.parametrize(
+    "value, require, message",
+    [
+        (None, True, r"grasp 1: missing field 'scale'"),
+        (0.0, False, r"grasp 1: field 'scale' is 0.0, expected a number > 0"),
+        (torch.ones(3), False, r"grasp 1: field 'scale' has shape \(3,\), expected one number"),
+    ],
+)
+def test_dga_bad_scale_names_file_grasp_and_field(tmp_path, value, require, message):
+    from effgrasp.errors import InputError
+    from effgrasp.io.dga import read_dga_grasps
+
+    path = _dga_file(tmp_path, [1.0, value, 1.0])
+    with pytest.raises(InputError, match=message) as info:
+        read_dga_grasps(path, require_scale=require)
+    assert str(path) in str(info.value)
+    if value is None:
+        assert float(read_dga_grasps(path).scales[1]) == 1.0  # not required: the default

@@ -1,6 +1,6 @@
 # UniDexGraspDataModule: DGA's release of the dataset; bring the files and set data.root (or EFFGRASP_UNIDEXGRASP_ROOT).
 _target_: data_modules.unidexgrasp.UniDexGraspDataModule
-root: ${oc.env:EFFGRASP_UNIDEXGRASP_ROOT,null}
+root: ${oc.env:EFFGRASP_UNIDEXGRASP_ROOT,null}   # a folder (docs/datasets.md); with ~ quote it: 'data.root="~/unidexgrasp"'
 num_points: 2048
 rotation: state          # state (33-D, paper) | object (27-D, DGA: object rotated by R^T)
 bounds: dga              # dga (DGA's fixed bounds) | hand (joint limits, +-0.3 m) | data
@@ -12,3 +12,4 @@ val_split: test
 downsample: true
 max_grasps_per_object: null
 grasps_per_cloud: 1      # >1: groups of grasps of one object share a point subset, encoded once
+hand_convention: null     # null: dga_urdf (the states pose DGA's URDF hand); gymnasium_mjcf for files made on the simulated hand

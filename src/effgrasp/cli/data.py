@@ -119,27 +119,37 @@ def export_dataset(root: str, out: str, dataset: str = "synthetic", split: str =
 
     dm = _module(dataset, root)
     dm.setup()
-    entries = dm.objects(split)
-    index_of = {e.name: i for i, e in enumerate(entries)}
+    # One entry per object and scale: a DexGraspNet object's grasps at 0.06 and at 0.12
+    # hold on two different meshes.
+    entries, entry_of = dm.objects_of_grasps(split)
     ds = dm.datasets[split]
-    chosen, counts = [], {}
-    for gi in ds.indices.tolist():
-        name = dm.records.object_names[gi]
-        counts[name] = counts.get(name, 0) + 1
-        if limit is not None and (counts[name] if per_object else len(chosen) + 1) > limit:
+    chosen, index, counts = [], [], {}
+    for gi, e in zip(ds.indices.tolist(), entry_of.tolist()):
+        counts[e] = counts.get(e, 0) + 1
+        if limit is not None and (counts[e] if per_object else len(chosen) + 1) > limit:
             continue
         chosen.append(gi)
+        index.append(e)
     if not chosen:
         raise ValueError(f"{root}: split {split!r} has no grasps")
     states = dm.records.states[chosen]
-    object_index = torch.tensor([index_of[dm.records.object_names[g]] for g in chosen])
     objects = [dict(name=e.name, mesh_path=e.mesh_path, scale=e.scale, **({"recipe": e.recipe} if e.recipe else {}))
                for e in entries]
-    used = sorted(set(object_index.tolist()))
+    used = sorted(set(index))
     remap = {old: new for new, old in enumerate(used)}
-    object_index = torch.tensor([remap[i] for i in object_index.tolist()])
-    return save_grasps(out, states, object_index, [objects[i] for i in used], source=str(root), dataset=dataset,
-                       split=split, ground_truth=True)
+    object_index = torch.tensor([remap[i] for i in index])
+    return save_grasps(out, states, object_index, [objects[i] for i in used], hand=_dataset_hand(dm),
+                       source=str(root), dataset=dataset, split=split, ground_truth=True)
+
+
+def _dataset_hand(dm) -> dict | None:
+    """The hand record of a dataset's states: None (the simulated gymnasium hand) for the
+    synthetic dataset; for DGA's datasets their URDF hand, so that `effgrasp-eval` refuses
+    to judge them on a hand they do not pose (docs/datasets.md, "Hand convention")."""
+    if getattr(dm, "hand_convention", "gymnasium_mjcf") == "gymnasium_mjcf":
+        return None
+    return {"name": "shadowhand_dga_urdf", "convention": dm.hand_convention,
+            "note": f"{dm.name} states pose DGA's ShadowHand URDF (sr_grasp_description), not the simulated MJCF"}
 
 
 def _print_inspect(info: dict) -> None:

@@ -4,7 +4,8 @@ MultiDex), which the embedded synthetic dataset uses too.
 Files (see ../shared/REFERENCE.md):
 - grasps `.pt`: `{"info": {"num_per_object": {...}, ...}, "metadata": [...]}`; each
   metadata entry is a dict with `rotations` (3, 3), `joint_positions` (J,),
-  `translations` (3,), `object_name`, `scale`, or for MultiDex a tuple
+  `translations` (3,), `object_name`, `scale` (a number; required where the dataset's
+  convention applies it, `require_scale=True`), or for MultiDex a tuple
   `(qpos (33,), object_rot_mat (3, 3), object_name, ...)`;
 - `grasp.json`: `{"_train_split": [...], "_test_split": [...], "_all_split": [...]}`;
 - `object_pcds_nors.pkl`: `{name: (N, 6) xyz + normal}`.
@@ -15,7 +16,8 @@ Frames. DGA's loaders rotate the object by `rotations.T` and keep the hand unrot
 rotation instead: points are `R_o p`, the hand sits unrotated at `qpos[:3]` in that
 rotated frame, so canonically `R = R_o^T`, `t = R_o^T qpos[:3]` (DGA's loader ignores
 `qpos[3:9]`, and so do we). `read_dga_grasps` returns canonical-frame 33-D states
-`[t, rot6d(R), q]`; `write_dga_grasps` inverts that.
+`[t, rot6d(R), q]`; `write_dga_grasps` inverts that. Rotations must be proper rotations:
+R^T R = I within `ROTATION_TOL` and det R = +1.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from ..hand.rotation import matrix_to_rot6d, rot6d_to_matrix
 
 __all__ = [
     "GraspRecords",
+    "ROTATION_TOL",
     "atomic_write_bytes",
     "read_dga_grasps",
     "write_dga_grasps",
@@ -46,6 +49,10 @@ __all__ = [
 
 _DICT_FIELDS = {"rotations": (3, 3), "translations": (3,)}
 
+#: Largest |R^T R - I| entry accepted for a stored rotation. The files hold float32
+#: matrices (deviations ~1e-6); a sheared or scaled matrix is off by far more.
+ROTATION_TOL = 1e-3
+
 
 @dataclass
 class GraspRecords:
@@ -54,7 +61,8 @@ class GraspRecords:
     Attributes:
         states: (N, 9 + J) float32 `[t, rot6d(R), q]`, metres / radians.
         object_names: N object names.
-        scales: (N,) float32 object scale of each grasp as stored in the file.
+        scales: (N,) float64 object scale of each grasp as stored in the file (1.0 where
+            the file has none and none is required).
         info: the file's `info` dict.
         source: the file read.
     """
@@ -89,21 +97,65 @@ def _as_array(value, path: Path, index: int, name: str, shape: tuple[int, ...] |
     return arr
 
 
-def read_dga_grasps(path: str | Path, layout: str = "dict", n_joints: int = 24) -> GraspRecords:
+def _scale_value(value, path: Path, index: int) -> float:
+    """One grasp's `scale` as a Python float, > 0.
+
+    A float32 (or float16) scalar keeps the decimal it was written from where that is the
+    shortest one that rounds to it (float32 0.12 gives 0.12, not 0.11999999731779099).
+    """
+    arr = _as_array(value, path, index, "scale", None)
+    if arr.size != 1:
+        raise InputError(f"{path}: grasp {index}: field 'scale' has shape {arr.shape}, expected one number")
+    raw = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
+    if raw.dtype in (np.float32, np.float16):
+        scale = float(str(raw.reshape(-1)[0]))  # numpy prints the shortest round-trip decimal
+    else:
+        scale = float(arr.reshape(-1)[0])
+    if not scale > 0.0:
+        raise InputError(f"{path}: grasp {index}: field 'scale' is {scale}, expected a number > 0")
+    return scale
+
+
+def _check_rotations(rots: np.ndarray, path: Path, field_name: str) -> None:
+    """Refuse any (N, 3, 3) matrix that is not a proper rotation (vectorised over grasps).
+
+    Raises:
+        InputError: naming the first bad grasp, its largest |R^T R - I| entry or its
+            determinant, and how many grasps are bad.
+    """
+    if not len(rots):
+        return
+    gram = np.einsum("nji,njk->nik", rots, rots)  # R^T R
+    deviation = np.abs(gram - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(rots)
+    bad = np.nonzero((deviation > ROTATION_TOL) | (np.abs(det - 1.0) > ROTATION_TOL))[0]
+    if len(bad):
+        i = int(bad[0])
+        more = f" ({len(bad)} grasps in all)" if len(bad) > 1 else ""
+        raise InputError(f"{path}: grasp {i}: field '{field_name}' is not a rotation matrix: largest |R^T R - I| "
+                         f"entry {deviation[i]:.4g}, det {det[i]:.4f} (expected R^T R = I within {ROTATION_TOL:g} "
+                         f"and det +1){more}")
+
+
+def read_dga_grasps(path: str | Path, layout: str = "dict", n_joints: int = 24,
+                    require_scale: bool = False) -> GraspRecords:
     """Read a DGA-layout grasp file into canonical-frame states.
 
     Args:
         path: the `.pt` file.
         layout: "dict" (per-grasp dicts) or "multidex" (per-grasp tuples).
         n_joints: joints per grasp (24 for ShadowHand).
+        require_scale: every dict entry must have `scale` (datasets whose point clouds
+            and meshes are multiplied or divided by it); False lets a missing one be 1.0.
 
     Returns:
         The grasps.
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: not a grasp file of that layout; the message names the grasp index
-            and field for malformed entries.
+        InputError: not a grasp file of that layout; the message names the grasp index
+            and field for malformed entries (a missing required `scale`, a scale <= 0, a
+            matrix that is not a rotation).
     """
     path = Path(path)
     if not path.is_file():
@@ -121,6 +173,7 @@ def read_dga_grasps(path: str | Path, layout: str = "dict", n_joints: int = 24) 
     n = len(metadata)
     states = np.zeros((n, 9 + n_joints), dtype=np.float64)
     rots = np.zeros((n, 3, 3))
+    stored_rots = np.zeros((n, 3, 3))  # the matrices as the file has them, checked below
     names, scales = [], np.ones(n, dtype=np.float64)
     for i, entry in enumerate(metadata):
         if layout == "dict":
@@ -132,8 +185,13 @@ def read_dga_grasps(path: str | Path, layout: str = "dict", n_joints: int = 24) 
             rot = _as_array(entry["rotations"], path, i, "rotations", (3, 3))
             trans = _as_array(entry["translations"], path, i, "translations", (3,))
             joints = _as_array(entry["joint_positions"], path, i, "joint_positions", (n_joints,))
-            scales[i] = float(_as_array(entry.get("scale", 1.0), path, i, "scale", None).reshape(-1)[0])
+            if "scale" in entry:
+                scales[i] = _scale_value(entry["scale"], path, i)
+            elif require_scale:
+                raise InputError(f"{path}: grasp {i}: missing field 'scale' (has {sorted(entry)}); this dataset's "
+                                 f"point clouds and meshes are scaled by each grasp's scale, so it is required")
             hand_rot, hand_t = rot, rot @ trans
+            stored_rots[i] = rot
             names.append(str(entry["object_name"]))
         else:
             if not isinstance(entry, (tuple, list)) or len(entry) < 3:
@@ -141,18 +199,16 @@ def read_dga_grasps(path: str | Path, layout: str = "dict", n_joints: int = 24) 
             qpos = _as_array(entry[0], path, i, "qpos", (9 + n_joints,))
             obj_rot = _as_array(entry[1], path, i, "object_rot_mat", (3, 3))
             hand_rot, hand_t, joints = obj_rot.T, obj_rot.T @ qpos[:3], qpos[9:]
+            stored_rots[i] = obj_rot
             names.append(str(entry[2]))
-        if abs(np.linalg.det(hand_rot) - 1.0) > 1e-3:
-            field_name = "rotations" if layout == "dict" else "object_rot_mat"
-            raise InputError(f"{path}: grasp {i}: field '{field_name}' is not a rotation matrix "
-                             f"(det {np.linalg.det(hand_rot):.4f})")
         rots[i] = hand_rot
         states[i, :3] = hand_t
         states[i, 9:] = joints
+    _check_rotations(stored_rots, path, "rotations" if layout == "dict" else "object_rot_mat")
     states_t = torch.from_numpy(states).float()
     if n:
         states_t[:, 3:9] = matrix_to_rot6d(torch.from_numpy(rots).float())
-    return GraspRecords(states=states_t, object_names=names, scales=torch.from_numpy(scales).float(),
+    return GraspRecords(states=states_t, object_names=names, scales=torch.from_numpy(scales),
                         info=dict(data.get("info", {})), source=path)
 
 

@@ -387,7 +387,9 @@ def _check_hand(hand: dict, source: str) -> None:
     name = hand.get("name")
     if name is not None and name != SIMULATED_HAND:
         raise ValueError(
-            f"{source}: field 'hand.name' is {name!r}; the pybullet evaluator simulates {SIMULATED_HAND!r} only"
+            f"{source}: field 'hand.name' is {name!r}; the evaluators (pybullet and MuJoCo) simulate "
+            f"{SIMULATED_HAND!r} only, and a state of another hand description (such as DGA's URDF, whose joints "
+            f"and root frame differ) means another pose on it (docs/datasets.md, 'Hand convention')"
         )
     joints = hand.get("joint_names")
     if joints is not None:
