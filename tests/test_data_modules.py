@@ -517,5 +517,8 @@ def test_dga_states_are_labelled_with_their_hand_and_files_of_the_simulated_hand
     assert DexGraspNetDataModule(root=tmp_path).hand_convention == "dga_urdf"
     mjcf = DexGraspNetDataModule(root=tmp_path, hand_convention="gymnasium_mjcf")
     assert mjcf.hand_convention == "gymnasium_mjcf"
+    same = load_grasps(export_dataset(str(tmp_path), str(tmp_path / "b.pt"), dataset="dexgraspnet",
+                                      hand_convention="gymnasium_mjcf"))  # effgrasp-data export --hand-convention
+    assert same["hand"]["name"] == SIMULATED_HAND
     with pytest.raises(ConfigError, match="hand_convention"):
         DexGraspNetDataModule(root=tmp_path, hand_convention="urdf")

@@ -83,15 +83,18 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--split", choices=("train", "val", "test"), default="test")
     export.add_argument("--limit", type=int, default=None, help="at most this many grasps (per object with --per-object)")
     export.add_argument("--per-object", action="store_true", help="apply --limit per object")
+    export.add_argument("--hand-convention", choices=("dga_urdf", "gymnasium_mjcf"), default=None,
+                        help="whose hand the states pose (default: the dataset's; gymnasium_mjcf for files in a DGA "
+                             "layout made on the simulated hand, which effgrasp-eval can then judge)")
     export.add_argument("--out", required=True)
     return parser
 
 
-def _module(dataset: str, root: str):
+def _module(dataset: str, root: str, **kwargs):
     import importlib
 
     mod, _, cls = DATASETS[dataset].rpartition(".")
-    return getattr(importlib.import_module(mod), cls)(root=root)
+    return getattr(importlib.import_module(mod), cls)(root=root, **{k: v for k, v in kwargs.items() if v is not None})
 
 
 def inspect_dataset(root: str, dataset: str = "synthetic") -> dict:
@@ -113,11 +116,11 @@ def inspect_dataset(root: str, dataset: str = "synthetic") -> dict:
 
 
 def export_dataset(root: str, out: str, dataset: str = "synthetic", split: str = "test", limit: int | None = None,
-                   per_object: bool = False) -> Path:
+                   per_object: bool = False, hand_convention: str | None = None) -> Path:
     """Write a split's grasps as an `effgrasp.grasps/1` file (de-normalised, canonical frame)."""
     from effgrasp.io.grasps import save_grasps
 
-    dm = _module(dataset, root)
+    dm = _module(dataset, root, hand_convention=hand_convention)
     dm.setup()
     # One entry per object and scale: a DexGraspNet object's grasps at 0.06 and at 0.12
     # hold on two different meshes.
@@ -255,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
 
                 write_json(info, args.json)
         else:
-            path = export_dataset(args.dir, args.out, args.dataset, args.split, args.limit, args.per_object)
+            path = export_dataset(args.dir, args.out, args.dataset, args.split, args.limit, args.per_object,
+                                  args.hand_convention)
             print(f"wrote {path}")
     except (*USER_ERRORS, ValueError) as exc:  # InputError (bad files, settings) included
         return report("effgrasp-data", exc)
