@@ -20,7 +20,7 @@ import torch
 from lightning.pytorch.utilities import rank_zero_warn
 
 from effgrasp.energy import PhysicsEnergy
-from effgrasp.io.grasps import load_object, save_grasps
+from effgrasp.io.grasps import hand_record, load_object, save_grasps
 
 from .common import announce, due, guarded, run_dir, shared_results
 
@@ -33,7 +33,8 @@ class GuidedSamplingCallback(L.Callback):
     Args:
         every_n_epochs: run on epochs N, 2N, ... and the last one (0: never).
         split: the DataModule split whose objects are sampled.
-        max_objects: how many of its objects (name order).
+        max_objects: how many of its objects (`objects()` order: each object at its
+            smallest scale by name, then the other scales).
         grasps_per_object: grasps per object and variant.
         guidance: a guidance factory (Hydra partial of `EnergyFieldGuidance` /
             `GradientGuidance`) for the `guided` variant; None runs vanilla only.
@@ -83,8 +84,9 @@ class GuidedSamplingCallback(L.Callback):
         if convention == "dga_urdf" and self.hand_urdf is None:
             rank_zero_warn(f"guided_sampling: {type(dm).__name__}'s states are in DGA's ShadowHand URDF convention "
                            f"(the last thumb joint has the opposite sign, the root frame differs) and are posed here "
-                           f"on the gymnasium-robotics MJCF hand: the logged energies and simulated metrics are of "
-                           f"other grasps. Set callbacks.guided_sampling.hand_urdf to DGA's URDF for the energies "
+                           f"on the gymnasium-robotics MJCF hand: the logged energies are of other grasps, and the "
+                           f"grasp files say whose states they are, so they are not simulated. Set "
+                           f"callbacks.guided_sampling.hand_urdf to DGA's URDF for the energies "
                            f"(docs/datasets.md, 'Hand convention')")
 
     @torch.no_grad()
@@ -132,7 +134,9 @@ class GuidedSamplingCallback(L.Callback):
                 pl_module.log(f"val/{variant}/{name}", torch.cat(values).mean(), sync_dist=False)
             pl_module.log(f"val/{variant}/ms_per_grasp", 1e3 * seconds / n)
             path = save_grasps(out_dir / f"epoch{trainer.current_epoch:03d}_{variant}.pt", torch.cat(states),
-                               torch.cat(index), entries, hand=hand.record(), variant=variant,
+                               torch.cat(index), entries,
+                               hand=hand_record(hand, getattr(pl_module, "hand_convention", None)),
+                               variant=variant,
                                epoch=trainer.current_epoch, nfe=sampler.nfe, method=sampler.method,
                                kind=sampler.kind, energy=self.energy.config())
             latest["files"][variant] = Path(path)

@@ -49,18 +49,19 @@ class SimulationEvalCallback(L.Callback):
         self._skipped_hand: str | None = None
 
     def _simulable(self, samples: dict) -> bool:
-        """False (with one warning per run) when the samples belong to a hand the
-        evaluators do not simulate: a DGA dataset run with `hand_urdf`. Evaluating them
-        failed every evaluation epoch with the same error."""
+        """False (with one warning per run) when the samples pose a hand the evaluators do
+        not simulate: a DGA dataset's states (`hand_convention`), with or without
+        `hand_urdf`. Evaluating them failed every evaluation epoch with the same error."""
+        from effgrasp.io.grasps import load_grasps
         from effgrasp.sim.evaluate import SIMULATED_HAND
 
-        hand = samples.get("hand")
-        name = hand.record().get("name") if hand is not None else None
+        files = list((samples.get("files") or {}).values())
+        name = load_grasps(files[0])["hand"].get("name") if files else None
         if name in (None, SIMULATED_HAND):
             return True
         if self._skipped_hand != name:
             self._skipped_hand = name
-            rank_zero_warn(f"sim_eval: the sampled grasps are states of the hand {name!r} (hand_urdf); the "
+            rank_zero_warn(f"sim_eval: the sampled grasps are states of the hand {name!r}; the "
                            f"evaluators simulate {SIMULATED_HAND!r} only, so no val/suc6 is logged in this run "
                            f"(docs/datasets.md, 'Hand convention')")
         return False

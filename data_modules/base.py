@@ -55,6 +55,7 @@ from effgrasp.hand.normalization import (
 )
 from effgrasp.hand.rotation import rot6d_to_matrix
 from effgrasp.io.dga import GraspRecords, read_dga_grasps, read_object_pcds, read_split_json
+from effgrasp.io.grasps import HAND_CONVENTIONS
 
 from .checks import SPLITS, check_meshes, check_splits, empty_split_error
 from .dataset import POINT_SCALES, EpochSampler, GraspDataset, collate_grasps, scale_factor
@@ -64,7 +65,22 @@ __all__ = ["GraspDataModule", "GraspDataset", "EpochSampler", "DatasetError", "O
 
 ROTATION_MODES = ("state", "object")
 BOUNDS = ("hand", "dga", "data")
-HAND_CONVENTIONS = ("dga_urdf", "gymnasium_mjcf")
+
+
+def _scale_entry_name(name: str, factor: float, taken: set[str]) -> str:
+    """``{name}@{factor:g}``, or with every digit of the factor where that short name is
+    an object's own or another entry's (``obj@2`` beside an object named so); `taken`
+    gains the name.
+
+    Raises:
+        InputError: even the full name is taken.
+    """
+    for candidate in (f"{name}@{factor:g}", f"{name}@{factor!r}"):
+        if candidate not in taken:
+            taken.add(candidate)
+            return candidate
+    raise InputError(f"object {name!r} at scale {factor!r}: its entry name {name}@{factor!r} is an object's "
+                     f"name in the grasp file too; rename that object")
 
 
 class DatasetError(FileNotFoundError):
@@ -289,6 +305,8 @@ class GraspDataModule(L.LightningDataModule):
             lower = torch.cat([t_lower, -ones, torch.tensor(DGA_JOINT_LOWER)])
             upper = torch.cat([t_upper, ones, torch.tensor(DGA_JOINT_UPPER)])
         else:
+            if not len(train_states):  # the data bounds come from the training grasps
+                raise empty_split_error(self, "train")
             lo, hi = train_states.min(dim=0).values, train_states.max(dim=0).values
             pad = 0.05 * (hi - lo).clamp_min(1e-3)
             lower, upper = lo - pad, hi + pad
@@ -405,8 +423,9 @@ class GraspDataModule(L.LightningDataModule):
                 scales[name].append(factor)
         order = sorted(((rank, name, factor) for name, fs in scales.items() for rank, factor in enumerate(sorted(fs))))
         out, index_of = [], {}
+        taken = set(self.records.object_names)  # an entry name never reads as another object's
         for _, name, factor in order:
-            entry_name = name if len(scales[name]) == 1 else f"{name}@{factor:g}"
+            entry_name = name if len(scales[name]) == 1 else _scale_entry_name(name, factor, taken)
             self._entry_objects[entry_name] = name
             index_of[(name, factor)] = len(out)
             mesh = self.mesh_path(name)

@@ -7,6 +7,7 @@ import logging
 
 import lightning as L
 import pytest
+import torch
 from rerun.chunk import RrdReader
 from test_data_modules import write_fixture
 
@@ -14,7 +15,7 @@ from callbacks import GuidedSamplingCallback, RerunTrajectoryCallback, Simulatio
 from data_modules.dexgraspnet import DexGraspNetDataModule
 from effgrasp.energy import PhysicsEnergy
 from effgrasp.flow import EnergyFieldGuidance
-from effgrasp.io.grasps import load_grasps
+from effgrasp.io.grasps import load_grasps, save_grasps
 from effgrasp.modules import FlowMatchingModule
 from effgrasp.nets import build_net
 
@@ -27,7 +28,9 @@ def data_root(tmp_path_factory):
 
 
 def _fit(tmp_path, data_root, callbacks, epochs: int = 2) -> tuple[L.Trainer, FlowMatchingModule]:
-    dm = DexGraspNetDataModule(root=data_root, num_points=256, batch_size=8, bounds="hand")
+    # the fixture's states are of the simulated hand (the file layout is DGA's)
+    dm = DexGraspNetDataModule(root=data_root, num_points=256, batch_size=8, bounds="hand",
+                               hand_convention="gymnasium_mjcf")
     module = FlowMatchingModule(build_net("small", 33), nfe=3)
     trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=L.pytorch.loggers.CSVLogger(tmp_path),
                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
@@ -83,15 +86,18 @@ def test_simulation_callback_logs_paper_metrics(tmp_path, data_root) -> None:
     assert (tmp_path / "samples" / "epoch001_guided.metrics.json").is_file()
 
 
-def test_grasps_of_another_hand_are_not_simulated_and_dga_states_on_the_mjcf_hand_are_flagged() -> None:
+def test_grasps_of_another_hand_are_not_simulated_and_dga_states_on_the_mjcf_hand_are_flagged(tmp_path) -> None:
     """Bugs: with hand_urdf (DGA's datasets) every evaluation epoch failed in the evaluator
     with the same error; without it the DGA states were posed on the MJCF hand silently."""
     from types import SimpleNamespace
 
     from effgrasp.sim.evaluate import SIMULATED_HAND
 
-    def samples(name: str) -> dict:
-        return {"hand": SimpleNamespace(record=lambda: {"name": name})}
+    def samples(name: str) -> dict:  # a grasp file whose states pose hand `name`
+        path = tmp_path / f"{name}.pt"
+        save_grasps(path, torch.zeros(1, 33), torch.zeros(1, dtype=torch.long), [{"name": "o", "mesh_path": "o.obj"}],
+                    hand={"name": name})
+        return {"files": {"guided": path}}
 
     sim = SimulationEvalCallback(workers=1)
     assert sim._simulable(samples(SIMULATED_HAND))

@@ -522,3 +522,24 @@ def test_dga_states_are_labelled_with_their_hand_and_files_of_the_simulated_hand
     assert same["hand"]["name"] == SIMULATED_HAND
     with pytest.raises(ConfigError, match="hand_convention"):
         DexGraspNetDataModule(root=tmp_path, hand_convention="urdf")
+
+
+def test_scale_entry_names_never_read_as_another_object() -> None:
+    """Bug: an object named `obj_d@2` beside `obj_d` at scale 2 gave two entries of one
+    name, and both got one object's cloud."""
+    from data_modules.base import _scale_entry_name
+
+    taken = {"obj_d", "obj_d@2"}
+    assert _scale_entry_name("obj_d", 0.5, taken) == "obj_d@0.5"
+    assert _scale_entry_name("obj_d", 2.0, taken) == "obj_d@2.0"
+    assert _scale_entry_name("obj_d", 2.0000001, taken) == "obj_d@2.0000001"  # :g would say obj_d@2 again
+    with pytest.raises(InputError, match="rename that object"):
+        _scale_entry_name("obj_d", 2.0, taken)
+
+
+def test_empty_train_split_with_data_bounds_names_the_split(tmp_path) -> None:
+    """Bug: `bounds: data` took the min of no training states (an IndexError)."""
+    write_fixture(DexGraspNetDataModule, tmp_path)
+    write_split_json(tmp_path / "grasp.json", {"train": ["ghost"], "test": ["obj_d", "obj_e"]})
+    with pytest.raises(InputError, match=r"split 'train' \(training\) has no grasps"):
+        DexGraspNetDataModule(root=tmp_path, bounds="data").setup()

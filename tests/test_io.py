@@ -171,3 +171,16 @@ def test_dga_bad_scale_names_file_grasp_and_field(tmp_path, value, require, mess
     assert str(path) in str(info.value)
     if value is None:
         assert float(read_dga_grasps(path).scales[1]) == 1.0  # not required: the default
+
+
+def test_hand_record_labels_dga_states_posed_on_the_simulated_hand() -> None:
+    """Bug: grasps sampled for a DGA dataset (or from a model trained on one) without
+    hand_urdf were labelled as the simulated hand's, so effgrasp-eval judged them."""
+    from types import SimpleNamespace
+
+    from effgrasp.io.grasps import default_hand, hand_record
+
+    assert hand_record(None, "gymnasium_mjcf") == default_hand() == hand_record(None, None)
+    assert hand_record(None, "dga_urdf")["name"] == "shadowhand_dga_urdf"
+    urdf = SimpleNamespace(record=lambda: {"name": "shadowhand", "urdf": "dga.urdf"})
+    assert hand_record(urdf, "dga_urdf") == {"name": "shadowhand", "urdf": "dga.urdf"}  # the hand given is the truth

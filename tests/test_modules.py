@@ -303,3 +303,21 @@ def test_module_settings_refuse_non_finite_and_non_integer_values(kwargs: dict, 
     with pytest.raises(ConfigError) as info:
         DiffusionModule(build_net("small", 33), **kwargs)
     assert all(w in str(info.value) for w in words), str(info.value)
+
+
+def test_resuming_onto_data_of_other_bounds_is_refused(tmp_path, data_root) -> None:
+    """Bug: Lightning restores the checkpoint's bounds after `setup` copied the data's, so
+    a run resumed with other bounds (e.g. `bounds: dga` before and after they changed for
+    `rotation: state`) normalised batches and samples two ways without a word."""
+    def run(bounds: str, ckpt_path=None) -> None:
+        dm = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8, bounds=bounds)
+        trainer = _trainer(tmp_path, max_epochs=1 if ckpt_path is None else 2,
+                           callbacks=[ModelCheckpoint(dirpath=tmp_path, save_last=True)], num_sanity_val_steps=0)
+        trainer.fit(FlowMatchingModule(build_net("small", 33)), dm, ckpt_path=ckpt_path)
+
+    run("hand")
+    with pytest.raises(ValueError, match="normalisation bounds differ from data 'dexgraspnet' with bounds='dga'"):
+        run("dga", ckpt_path=tmp_path / "last.ckpt")
+    meta = torch.load(tmp_path / "last.ckpt", weights_only=False)["effgrasp"]
+    assert meta["hand_convention"] == "dga_urdf"  # grasps sampled from it are labelled with it
+    assert load_module(tmp_path / "last.ckpt").hand_convention == "dga_urdf"

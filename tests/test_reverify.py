@@ -237,6 +237,7 @@ def test_reassembly_keeps_an_applied_reverification(tmp_path, fake_sim, how) -> 
     assert manifest["yield"]["verified"] == _family_sum(manifest) == len(after)
     assert manifest["counts"]["grasps_per_split"] == applied["counts"]["grasps_per_split"]
     assert manifest["reverified"] == applied["reverified"]
+    assert applied["objects_below_target"] and manifest["objects_below_target"] == applied["objects_below_target"]
     assert manifest["per_family"] == applied["per_family"]
     for m0, m1 in zip(before, after):
         assert m0["reverified"] == m1["reverified"] and torch.allclose(m0["translations"], m1["translations"])

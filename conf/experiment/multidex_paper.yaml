@@ -26,5 +26,7 @@ callbacks:
     grasps_per_object: 32
     hand_urdf: ${oc.env:EFFGRASP_DGA_HAND_URDF,null}
   model_checkpoint:
-    monitor: val/suc6
-    mode: max
+    # val/loss, not val/suc6: these states pose DGA's URDF hand, which the simulators do
+    # not run, so no Suc.6 is logged (docs/datasets.md, "Hand convention")
+    monitor: val/loss
+    mode: min

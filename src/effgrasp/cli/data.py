@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from ..io.grasps import HAND_CONVENTIONS
 from .errors import USER_ERRORS, OneLineArgumentParser, UserError, check_output, report
 
 __all__ = ["main", "build_parser", "inspect_dataset", "export_dataset"]
@@ -83,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--split", choices=("train", "val", "test"), default="test")
     export.add_argument("--limit", type=int, default=None, help="at most this many grasps (per object with --per-object)")
     export.add_argument("--per-object", action="store_true", help="apply --limit per object")
-    export.add_argument("--hand-convention", choices=("dga_urdf", "gymnasium_mjcf"), default=None,
+    export.add_argument("--hand-convention", choices=HAND_CONVENTIONS, default=None,
                         help="whose hand the states pose (default: the dataset's; gymnasium_mjcf for files in a DGA "
                              "layout made on the simulated hand, which effgrasp-eval can then judge)")
     export.add_argument("--out", required=True)
@@ -117,8 +118,9 @@ def inspect_dataset(root: str, dataset: str = "synthetic") -> dict:
 
 def export_dataset(root: str, out: str, dataset: str = "synthetic", split: str = "test", limit: int | None = None,
                    per_object: bool = False, hand_convention: str | None = None) -> Path:
-    """Write a split's grasps as an `effgrasp.grasps/1` file (de-normalised, canonical frame)."""
-    from effgrasp.io.grasps import save_grasps
+    """Write a split's grasps as an `effgrasp.grasps/1` file (de-normalised, canonical frame),
+    labelled with the hand the dataset's states pose (`hand_record`)."""
+    from effgrasp.io.grasps import hand_record, save_grasps
 
     dm = _module(dataset, root, hand_convention=hand_convention)
     dm.setup()
@@ -141,18 +143,8 @@ def export_dataset(root: str, out: str, dataset: str = "synthetic", split: str =
     used = sorted(set(index))
     remap = {old: new for new, old in enumerate(used)}
     object_index = torch.tensor([remap[i] for i in index])
-    return save_grasps(out, states, object_index, [objects[i] for i in used], hand=_dataset_hand(dm),
+    return save_grasps(out, states, object_index, [objects[i] for i in used], hand=hand_record(None, dm.hand_convention),
                        source=str(root), dataset=dataset, split=split, ground_truth=True)
-
-
-def _dataset_hand(dm) -> dict | None:
-    """The hand record of a dataset's states: None (the simulated gymnasium hand) for the
-    synthetic dataset; for DGA's datasets their URDF hand, so that `effgrasp-eval` refuses
-    to judge them on a hand they do not pose (docs/datasets.md, "Hand convention")."""
-    if getattr(dm, "hand_convention", "gymnasium_mjcf") == "gymnasium_mjcf":
-        return None
-    return {"name": "shadowhand_dga_urdf", "convention": dm.hand_convention,
-            "note": f"{dm.name} states pose DGA's ShadowHand URDF (sr_grasp_description), not the simulated MJCF"}
 
 
 def _print_inspect(info: dict) -> None:

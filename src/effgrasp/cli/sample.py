@@ -105,10 +105,9 @@ def _object_points(cfg: DictConfig, module) -> int:
 
 def _count(cfg: DictConfig, key: str) -> int:
     """`cfg[key]` as an integer >= 1, else a ConfigError naming the setting."""
-    value = cfg.get(key)
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
-    return value
+    from effgrasp.sampling import check_count
+
+    return check_count(key, cfg.get(key))
 
 
 def _optional_count(cfg: DictConfig, key: str) -> int | None:
@@ -304,7 +303,7 @@ def sample(cfg: DictConfig) -> dict:
         UserError, InputError (ConfigError, MeshError), FileNotFoundError: a problem with
         the settings or input files; the message is meant to be printed as one line.
     """
-    from effgrasp.io.grasps import load_object, save_grasps
+    from effgrasp.io.grasps import hand_record, load_object, save_grasps
     from effgrasp.modules import load_module
 
     _check_settings(cfg)
@@ -388,7 +387,14 @@ def sample(cfg: DictConfig) -> dict:
             "guidance": None if cfg.get("guidance") is None else
             {"target": cfg.guidance._target_, **{k: v for k, v in dict(cfg.guidance).items() if not k.startswith("_")}},
             "energy": energy.config(), "seed": int(cfg.seed), "object_points": n_points}
-    save_grasps(out, torch.cat(states), torch.cat(index), entries, hand=hand.record(), **meta)
+    # The samples pose the hand of the states the model learnt, whatever objects it sampled for.
+    convention = module.hand_convention
+    if convention == "dga_urdf" and cfg.get("hand_urdf") is None:
+        print(f"effgrasp-sample: warning: {ckpt} was trained on {module.data_info.get('dataset')} states, which "
+              f"pose DGA's ShadowHand URDF; they were scored on the gymnasium MJCF hand (no hand_urdf=), and the "
+              f"grasp file says whose they are, so effgrasp-eval will not simulate them (docs/datasets.md, "
+              f"'Hand convention')", file=sys.stderr)
+    save_grasps(out, torch.cat(states), torch.cat(index), entries, hand=hand_record(hand, convention), **meta)
     n_total = len(entries) * n
     summary = {"grasps": str(out), "objects": len(entries), "n": n_total, "seconds": seconds,
                "ms_per_grasp": 1e3 * seconds / n_total, **meta,

@@ -55,6 +55,30 @@ def default_hand() -> dict:
     return {"name": "shadowhand_gymnasium_robotics", "mjcf": mjcf}
 
 
+#: Hand conventions of states (`data_modules`' `hand_convention`).
+HAND_CONVENTIONS = ("dga_urdf", "gymnasium_mjcf")
+
+
+def hand_record(hand: Any | None, convention: str | None) -> dict:
+    """The hand record to store beside states: whose hand they pose.
+
+    `hand.record()` (default: the gymnasium hand's), except that states in DGA's URDF
+    convention (a DGA dataset's, or a model trained on one) posed on the gymnasium hand,
+    that is without `hand_urdf`, are labelled as DGA's: they are not poses of the
+    simulated hand, and `effgrasp.sim.evaluate` refuses them rather than judging other
+    grasps (docs/datasets.md, "Hand convention").
+
+    Args:
+        hand: the `HandModel` the states were sampled or scored with, or None.
+        convention: `HAND_CONVENTIONS` member, or None (the hand's own).
+    """
+    record = dict(hand.record()) if hand is not None else default_hand()
+    if convention == "dga_urdf" and record.get("name") == default_hand()["name"]:
+        return {"name": "shadowhand_dga_urdf", "convention": "dga_urdf",
+                "note": "states pose DGA's ShadowHand URDF (sr_grasp_description), not the simulated MJCF hand"}
+    return record
+
+
 def _object_entry(obj: Any, i: int) -> dict:
     if isinstance(obj, dict):
         entry = dict(obj)

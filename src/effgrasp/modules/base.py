@@ -20,7 +20,7 @@ import lightning as L
 import torch
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from ..flow.guidance import _check_range
 from ..nets import ObjectConditionedNet
 from ..nets.config import EncoderConfig, NetConfig, UNetConfig
@@ -93,8 +93,11 @@ class GraspGenerationModule(L.LightningModule):
         self.rotation = dm.rotation
         # num_points: the encoder's kNN groups span a region set by the cloud's density, so
         # sampling should feed clouds of the size it was trained on.
+        # hand_convention: whose hand the training states pose, so that grasps sampled
+        # from this checkpoint later are labelled with it (`io.grasps.hand_record`).
         self.data_info = {"dataset": dm.name, "rotation": dm.rotation, "bounds": dm.bounds,
-                          "num_points": int(dm.num_points)}
+                          "num_points": int(dm.num_points),
+                          "hand_convention": getattr(dm, "hand_convention", "gymnasium_mjcf")}
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["effgrasp"] = {"format": CHECKPOINT_FORMAT, "kind": self.kind, "net_config": self.net_config,
@@ -108,8 +111,37 @@ class GraspGenerationModule(L.LightningModule):
         # When resuming, `setup` has already described the DataModule in use: keep that
         # and only fill in what it did not say (a checkpoint loaded for sampling has no
         # DataModule, so everything comes from the checkpoint).
-        self.data_info = {k: meta[k] for k in ("dataset", "bounds", "num_points") if k in meta} \
+        self._check_resumed_bounds(checkpoint)
+        self.data_info = {k: meta[k] for k in ("dataset", "bounds", "num_points", "hand_convention") if k in meta} \
             | self.data_info | {"rotation": self.rotation}
+
+    @property
+    def hand_convention(self) -> str:
+        """Whose hand the states this model samples pose: "gymnasium_mjcf" (the simulated
+        hand) or "dga_urdf" (a model of a DGA dataset). Checkpoints from before it was
+        recorded: by the dataset they were trained on."""
+        info = self.data_info
+        if info.get("hand_convention"):
+            return str(info["hand_convention"])
+        return "gymnasium_mjcf" if info.get("dataset") in (None, "synthetic") else "dga_urdf"
+
+    def _check_resumed_bounds(self, checkpoint: dict) -> None:
+        """Refuse to resume onto a DataModule that normalises with other bounds than the
+        checkpoint's: Lightning restores the checkpoint's after `setup` copied the data's,
+        so the batches and the sampler would use two normalisations without a word."""
+        if "dataset" not in self.data_info:  # loaded for sampling: no DataModule to compare with
+            return
+        state = checkpoint.get("state_dict") or {}
+        old_lower, old_upper = state.get("lower"), state.get("upper")
+        if old_lower is None or old_upper is None or old_lower.shape != self.lower.shape:
+            return
+        gap = max(float((old_lower.cpu() - self.lower.cpu()).abs().max()),
+                  float((old_upper.cpu() - self.upper.cpu()).abs().max()))
+        if gap > 1e-6:
+            raise ConfigError(f"the checkpoint's normalisation bounds differ from data '{self.data_info['dataset']}' "
+                             f"with bounds={self.data_info.get('bounds')!r} by up to {gap:.4g} (the bounds it "
+                             f"computes changed since the checkpoint, or other data); resume with the data settings "
+                             f"it was trained with, or start a new run from its weights (init_from=...)")
 
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):

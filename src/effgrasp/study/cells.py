@@ -88,7 +88,8 @@ class StudyOptions:
 
     Attributes:
         split: dataset split whose objects are sampled.
-        objects: number of objects (the split's first, in name order).
+        objects: number of objects (the split's first, in `objects()` order: name
+            order for the synthetic objects, one scale each).
         grasps: grasps per object.
         nfe: sampling steps where the cell does not set them.
         seed: sampling seed (the same for every cell).

@@ -18,7 +18,7 @@ import torch
 
 from ..atomic import atomic_write_bytes
 from ..io.dga import write_dga_grasps, write_split_json
-from .build import GRASP_FILE, BuildConfig, _code_version, _shard_path, check_resume
+from .build import GRASP_FILE, BuildConfig, _code_version, _shard_path, check_resume, objects_below_target
 
 __all__ = ["assemble"]
 
@@ -137,7 +137,8 @@ def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command
         fam["objects"] += 1
         fam["verified"] += kept[name]
         fam["optimised"] += s["optimised"]
-    short = sorted(n for n, s in stats.items() if s["verified"] < s["target"])
+    # from the grasps kept: a re-applied verify --apply leaves objects short of their target
+    short = objects_below_target(stats, kept, recipes, config)
     manifest = {
         "format": "effgrasp.synthetic/1",
         "complete": len(stats) == len(recipes),

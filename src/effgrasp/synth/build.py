@@ -35,7 +35,8 @@ import torch
 from ..atomic import atomic_write_bytes
 
 __all__ = ["GRASP_FILE", "PRESETS", "SHAPING_SETTINGS", "BuildConfig", "build_dataset", "build_object",
-           "check_resume", "plan_objects", "shaping_settings", "target_grasps"]
+           "check_resume", "object_target", "objects_below_target", "plan_objects", "shaping_settings",
+           "target_grasps"]
 
 GRASP_FILE = "synthetic_shadowhand.pt"
 
@@ -155,6 +156,27 @@ def _code_version() -> str:
     return f"{__version__}+{rev}" if rev else __version__
 
 
+def object_target(config: BuildConfig | dict, split: str) -> int:
+    """Verified grasps a build aims for per object of `split` (a config or its dict)."""
+    values = asdict(config) if isinstance(config, BuildConfig) else config
+    return int(values["grasps_per_object"] if split == "train" else values["eval_grasps_per_object"])
+
+
+def objects_below_target(built, counts, recipes: dict, config: BuildConfig | dict) -> list[str]:
+    """The built objects holding fewer grasps than their split's target (sorted): what
+    the manifest's ``objects_below_target`` and ``effgrasp-data inspect`` report, from
+    the grasps the dataset holds now (after ``verify --apply`` too).
+
+    Args:
+        built: names of the objects built (planned objects not reached are not short).
+        counts: grasps per object now (a Counter or dict).
+        recipes: the plan (``objects.json``), for each object's split.
+        config: the build's settings.
+    """
+    return sorted(n for n in built if n in recipes
+                  and counts.get(n, 0) < object_target(config, recipes[n]["split"]))
+
+
 def build_object(name: str, recipe: dict, config: BuildConfig, progress: bool = False) -> dict:
     """Synthesise and verify the grasps of one object.
 
@@ -168,7 +190,7 @@ def build_object(name: str, recipe: dict, config: BuildConfig, progress: bool = 
     from .synthesize import synthesize
 
     start = time.perf_counter()
-    target = config.grasps_per_object if recipe["split"] == "train" else config.eval_grasps_per_object
+    target = object_target(config, recipe["split"])
     hand = ShadowHand(n_surface_points=config.n_surface_points)
     obj = make_object(recipe["family"], recipe["seed"])
     # crc32, not hash(): str hashes change between processes.

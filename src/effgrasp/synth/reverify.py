@@ -321,22 +321,16 @@ def _family_table(table: dict, counts: Counter, recipes: dict, where: Path) -> d
 
 
 def _below_target(manifest: dict, counts: Counter, recipes: dict, had_grasps: set[str]) -> list[str]:
-    """Built objects holding fewer grasps than the build's per-split target (what
-    ``effgrasp-data inspect`` reports as "below target"): after ``--apply`` dropped grasps
-    this is the dataset's state, not only what the build fell short on.
+    """`build.objects_below_target` of the grasps left, over the objects built: every
+    planned one for a complete build, else those that held grasps (`had_grasps`) or
+    were already short."""
+    from .build import objects_below_target
 
-    Args:
-        counts: grasps per object now.
-        had_grasps: objects that held grasps before (built, unlike the planned objects
-            an incomplete build has not reached).
-    """
     config = manifest.get("config") or {}
     if "grasps_per_object" not in config or "eval_grasps_per_object" not in config:
         return list(manifest.get("objects_below_target") or [])  # no targets recorded: keep the build's list
     built = set(recipes) if manifest.get("complete") else had_grasps | set(manifest.get("objects_below_target") or [])
-    target = {n: config["grasps_per_object"] if recipes[n]["split"] == "train" else config["eval_grasps_per_object"]
-              for n in built if n in recipes}
-    return sorted(n for n, t in target.items() if counts[n] < t)
+    return objects_below_target(built, counts, recipes, config)
 
 
 def refresh_family_table(root: str | Path) -> dict:
