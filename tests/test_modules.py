@@ -321,3 +321,14 @@ def test_resuming_onto_data_of_other_bounds_is_refused(tmp_path, data_root) -> N
     meta = torch.load(tmp_path / "last.ckpt", weights_only=False)["effgrasp"]
     assert meta["hand_convention"] == "dga_urdf"  # grasps sampled from it are labelled with it
     assert load_module(tmp_path / "last.ckpt").hand_convention == "dga_urdf"
+
+
+def test_fine_tuning_from_other_bounds_warns(tmp_path, data_root) -> None:
+    """init_from copies only the weights; on data of other bounds they meet states
+    normalised differently, which was silent."""
+    dm = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8, bounds="dga")
+    module = FlowMatchingModule(build_net("small", 33))
+    module.init_bounds = (-torch.ones(33), torch.ones(33), "old.ckpt")
+    trainer = _trainer(tmp_path, max_steps=1, enable_checkpointing=False)
+    with pytest.warns(UserWarning, match="init_from=old.ckpt: its weights were trained on states normalised"):
+        trainer.fit(module, dm)

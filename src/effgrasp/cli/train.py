@@ -126,6 +126,8 @@ def initialise_from(cfg: DictConfig, model) -> str | None:
     missing = [k for k in missing if k.startswith("net.")]
     if missing:
         raise UserError(f"init_from={path}: the checkpoint lacks {len(missing)} network tensors (e.g. {missing[0]})")
+    if "lower" in state and "upper" in state:  # compared with the data's once setup has them
+        model.init_bounds = (state["lower"].detach().cpu(), state["upper"].detach().cpu(), str(path))
     return str(path)
 
 

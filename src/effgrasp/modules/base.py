@@ -18,6 +18,7 @@ from typing import Any, Callable, ClassVar
 
 import lightning as L
 import torch
+from lightning.pytorch.utilities import rank_zero_warn
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from ..errors import ConfigError, InputError
@@ -75,6 +76,8 @@ class GraspGenerationModule(L.LightningModule):
         self.register_buffer("joint_limits", torch.zeros(d - (9 if d == 33 else 3), 2))
         self.rotation = "state" if d == 33 else "object"
         self.data_info: dict[str, Any] = {}
+        # (lower, upper, path) of an init_from checkpoint (set by effgrasp-train), for setup
+        self.init_bounds: tuple[torch.Tensor, torch.Tensor, str] | None = None
         self.seed = int(seed)
 
     # ------------------------------------------------------------------ data wiring
@@ -88,6 +91,7 @@ class GraspGenerationModule(L.LightningModule):
                              f"yields D = {dm.state_dim}; set model.net.d_x={dm.state_dim} (or data.rotation)")
         self.lower.copy_(dm.lower)
         self.upper.copy_(dm.upper)
+        self._warn_if_init_bounds_differ(dm.name)
         first = 9 if dm.rotation == "state" else 3
         self.joint_limits.copy_(torch.stack([dm.lower[first:], dm.upper[first:]], dim=1))
         self.rotation = dm.rotation
@@ -124,6 +128,20 @@ class GraspGenerationModule(L.LightningModule):
         if info.get("hand_convention"):
             return str(info["hand_convention"])
         return "gymnasium_mjcf" if info.get("dataset") in (None, "synthetic") else "dga_urdf"
+
+    def _warn_if_init_bounds_differ(self, dataset: str) -> None:
+        """Fine-tuning (`init_from`) on data normalised with other bounds is allowed (a new
+        dataset), but the weights then meet states mapped differently from the ones they
+        learnt: say so once, with the size of the change."""
+        init = self.init_bounds
+        if init is None or init[0].shape != self.lower.shape:
+            return
+        gap = max(float((init[0] - self.lower.cpu()).abs().max()), float((init[1] - self.upper.cpu()).abs().max()))
+        if gap > 1e-6:
+            rank_zero_warn(f"init_from={init[2]}: its weights were trained on states normalised with other bounds "
+                           f"than data '{dataset}' gives (up to "
+                           f"{gap:.4g} apart), so fine-tuning starts from a network that reads the states differently; "
+                           f"data.bounds of the run it came from keeps them equal")
 
     def _check_resumed_bounds(self, checkpoint: dict) -> None:
         """Refuse to resume onto a DataModule that normalises with other bounds than the
