@@ -173,9 +173,15 @@ class GraspDataModule(L.LightningDataModule):
                               f"rotation={rotation!r} each grasp's cloud is rotated differently and cannot be shared")
         if rotation not in ROTATION_MODES:
             raise ConfigError(f"data.rotation must be one of {ROTATION_MODES}, got {rotation!r}")
-        bounds = bounds or self.default_bounds
+        # DGA's fixed bounds hold its URDF's joint ranges (the last thumb joint in [0, 1]):
+        # states of the simulated hand (THJ0 in [-1.571, 0]) take the hand's own limits.
+        bounds = bounds or ("hand" if self.hand_convention == "gymnasium_mjcf" else self.default_bounds)
         if bounds not in BOUNDS:
             raise ConfigError(f"data.bounds must be one of {BOUNDS}, got {bounds!r}")
+        if bounds == "dga" and self.hand_convention == "gymnasium_mjcf":
+            raise ConfigError("data.bounds=dga holds DGA's URDF joint ranges (its last thumb joint in [0, 1], the "
+                              "simulated hand's in [-1.571, 0]), and the sampler clamps into them; states of the "
+                              "simulated hand (hand_convention=gymnasium_mjcf) take data.bounds=hand or data")
         if val_split not in SPLITS:
             raise ConfigError(f"data.val_split must be one of {SPLITS}, got {val_split!r}")
         if int(num_points) < 1 or int(batch_size) < 1:
@@ -252,12 +258,17 @@ class GraspDataModule(L.LightningDataModule):
     def state_dim(self) -> int:
         return 33 if self.rotation == "state" else 27
 
-    def check_files(self) -> None:
+    def check_files(self, meshes: bool = True) -> None:
         """Check, before any training, everything the run will read from root.
 
         The grasp file is read here (once; `setup` reuses it) to know which objects have
         grasps; then every mesh of a split object with grasps is stat'ed, so a missing mesh
         fails now rather than at the first evaluation, epochs later.
+
+        Args:
+            meshes: also check the meshes (effgrasp-train and effgrasp-sample do; `setup`
+                does not, so `effgrasp-data inspect` and `export` of a split still read a
+                dataset another split's mesh of which is missing).
 
         Raises:
             DatasetError: no root, a root that is not a folder, a missing dataset file;
@@ -281,7 +292,8 @@ class GraspDataModule(L.LightningDataModule):
         if missing:
             raise DatasetError(f"{self.name}: missing under {self.root}: {', '.join(missing)} "
                                f"(expected {expected}).{hint}")
-        self._check_meshes()
+        if meshes:
+            self._check_meshes()
 
     def _check_meshes(self) -> None:
         check_meshes(self)
@@ -325,7 +337,7 @@ class GraspDataModule(L.LightningDataModule):
         """Read the files once and build the split datasets."""
         if self.datasets:
             return
-        self.check_files()
+        self.check_files(meshes=False)  # the CLIs that need the meshes checked them before
         records = self._records_once()
         pcd_path = self.pcd_path()
         clouds = read_object_pcds(pcd_path)

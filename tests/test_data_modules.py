@@ -543,3 +543,26 @@ def test_empty_train_split_with_data_bounds_names_the_split(tmp_path) -> None:
     write_split_json(tmp_path / "grasp.json", {"train": ["ghost"], "test": ["obj_d", "obj_e"]})
     with pytest.raises(InputError, match=r"split 'train' \(training\) has no grasps"):
         DexGraspNetDataModule(root=tmp_path, bounds="data").setup()
+
+
+def test_states_of_the_simulated_hand_get_its_bounds_not_dgas(tmp_path) -> None:
+    """Bug: data.hand_convention=gymnasium_mjcf with the default bounds: dga clamped every
+    sample's last thumb joint into DGA's [0, 1] (the simulated hand's is [-1.571, 0])."""
+    write_fixture(DexGraspNetDataModule, tmp_path)
+    mjcf = DexGraspNetDataModule(root=tmp_path, hand_convention="gymnasium_mjcf")
+    assert mjcf.bounds == "hand" and DexGraspNetDataModule(root=tmp_path).bounds == "dga"
+    mjcf.setup()
+    assert float(mjcf.lower[-1]) < -1.5 and float(mjcf.upper[-1]) <= 0.0
+    with pytest.raises(ConfigError, match="data.bounds=dga holds DGA's URDF joint ranges"):
+        DexGraspNetDataModule(root=tmp_path, hand_convention="gymnasium_mjcf", bounds="dga")
+
+
+def test_inspect_reads_a_dataset_whose_other_split_lacks_a_mesh(tmp_path) -> None:
+    """`check_files` (before training or sampling) checks every mesh; `setup` does not, so
+    the diagnostic commands still read the dataset."""
+    write_fixture(DexGraspNetDataModule, tmp_path)
+    dm = DexGraspNetDataModule(root=tmp_path)
+    dm.mesh_path("obj_d").unlink()
+    assert dm.describe()["splits"]["train"]["grasps"] > 0
+    with pytest.raises(InputError, match="mesh file"):
+        DexGraspNetDataModule(root=tmp_path).check_files()

@@ -316,10 +316,16 @@ def test_resuming_onto_data_of_other_bounds_is_refused(tmp_path, data_root) -> N
         trainer.fit(FlowMatchingModule(build_net("small", 33)), dm, ckpt_path=ckpt_path)
 
     run("hand")
-    with pytest.raises(ValueError, match="normalisation bounds differ from data 'dexgraspnet' with bounds='dga'"):
+    with pytest.raises(ValueError, match=r"normalisation bounds \(bounds='hand'\) differ from data 'dexgraspnet' with bounds='dga'"):
         run("dga", ckpt_path=tmp_path / "last.ckpt")
     meta = torch.load(tmp_path / "last.ckpt", weights_only=False)["effgrasp"]
     assert meta["hand_convention"] == "dga_urdf"  # grasps sampled from it are labelled with it
+    # nor onto data that says its states pose another hand (bounds kept equal)
+    dm = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8, bounds="hand",
+                               hand_convention="gymnasium_mjcf")
+    trainer = _trainer(tmp_path, max_epochs=2, num_sanity_val_steps=0, enable_checkpointing=False)
+    with pytest.raises(ValueError, match="trained on states of hand_convention='dga_urdf'.*now says 'gymnasium_mjcf'"):
+        trainer.fit(FlowMatchingModule(build_net("small", 33)), dm, ckpt_path=tmp_path / "last.ckpt")
     assert load_module(tmp_path / "last.ckpt").hand_convention == "dga_urdf"
 
 

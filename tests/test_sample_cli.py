@@ -449,3 +449,24 @@ def test_the_default_checkpoint_is_found_from_another_folder(tmp_path, monkeypat
     assert found == CONF_DIR.parent / "checkpoints" / "synthetic_small.ckpt"
     with pytest.raises(Exception, match="checkpoint not found: ckpt_path=checkpoints/none.ckpt"):
         _ckpt_path(OmegaConf.create({"ckpt_path": "checkpoints/none.ckpt"}))
+
+
+def test_evaluate_is_refused_before_sampling_where_the_grasps_pose_another_hand() -> None:
+    """Bug: effgrasp-sample evaluate=true with a model of DGA states sampled everything,
+    then ended in the evaluator's ValueError (a traceback, no summary)."""
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from effgrasp.cli.sample import _check_evaluable
+    from effgrasp.errors import ConfigError
+
+    dga = SimpleNamespace(hand_convention="dga_urdf", data_info={"dataset": "dexgraspnet"})
+    mjcf = SimpleNamespace(hand_convention="gymnasium_mjcf", data_info={"dataset": "synthetic"})
+    with pytest.raises(ConfigError, match="evaluate=true: .*trained on dexgraspnet states.*drop evaluate=true"):
+        _check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": None}), "dga.ckpt", dga, None)
+    _check_evaluable(OmegaConf.create({"evaluate": False, "hand_urdf": None}), "dga.ckpt", dga, None)
+    _check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": None}), "mjcf.ckpt", mjcf, None)
+    urdf = SimpleNamespace(record=lambda: {"name": "shadowhand"})
+    with pytest.raises(ConfigError, match="hand_urdf=dga.urdf is another hand"):
+        _check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": "dga.urdf"}), "mjcf.ckpt", mjcf, urdf)

@@ -15,3 +15,4 @@ max_grasps_per_object: null
 grasps_per_cloud: 1      # >1: groups of grasps of one object share a point subset, encoded once
 families: null           # keep only these shape families, e.g. [box, sphere] (null: all)
 exclude_families: []     # drop these families, e.g. [mug, torus, l_shape] (train on the rest)
+hand_convention: null     # null: gymnasium_mjcf (made on the simulated hand)

@@ -3,7 +3,7 @@ _target_: data_modules.unidexgrasp.UniDexGraspDataModule
 root: ${oc.env:EFFGRASP_UNIDEXGRASP_ROOT,null}   # a folder (docs/datasets.md); with ~ quote it: 'data.root="~/unidexgrasp"'
 num_points: 2048
 rotation: state          # state (33-D, paper) | object (27-D, DGA: object rotated by R^T)
-bounds: dga              # dga (DGA's fixed bounds) | hand (joint limits, +-0.3 m) | data
+bounds: null             # null: dga (DGA's fixed bounds), or hand for hand_convention=gymnasium_mjcf | hand (joint limits, +-0.3 m) | data
 batch_size: 128
 eval_batch_size: null
 num_workers: 0

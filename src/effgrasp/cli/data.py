@@ -82,8 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("dir")
     export.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic")
     export.add_argument("--split", choices=("train", "val", "test"), default="test")
-    export.add_argument("--limit", type=int, default=None, help="at most this many grasps (per object with --per-object)")
-    export.add_argument("--per-object", action="store_true", help="apply --limit per object")
+    export.add_argument("--limit", type=int, default=None, help="at most this many grasps (per object entry, i.e. object and scale, with --per-object)")
+    export.add_argument("--per-object", action="store_true",
+                        help="apply --limit per object entry (an object at several scales has one per scale)")
     export.add_argument("--hand-convention", choices=HAND_CONVENTIONS, default=None,
                         help="whose hand the states pose (default: the dataset's; gymnasium_mjcf for files in a DGA "
                              "layout made on the simulated hand, which effgrasp-eval can then judge)")

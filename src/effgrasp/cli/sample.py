@@ -281,6 +281,23 @@ def _check_for_kind(cfg: DictConfig, ckpt: Path, guidance) -> None:
         check_ddpm_guidance(guidance, subject)
 
 
+def _check_evaluable(cfg: DictConfig, ckpt: Path, module, hand) -> None:
+    """Refuse evaluate=true, before any sampling, where the grasp file will say its states
+    pose a hand the evaluators do not simulate (a model of DGA states, or hand_urdf=):
+    the evaluator would refuse the file after all the sampling was done."""
+    from effgrasp.io.grasps import hand_record
+    from effgrasp.sim.evaluate import SIMULATED_HAND
+
+    if not cfg.get("evaluate"):
+        return
+    name = hand_record(hand, module.hand_convention).get("name")
+    if name != SIMULATED_HAND:
+        why = (f"{ckpt} was trained on {module.data_info.get('dataset')} states, which pose DGA's ShadowHand URDF"
+               if module.hand_convention == "dga_urdf" else f"hand_urdf={cfg.get('hand_urdf')} is another hand")
+        raise ConfigError(f"evaluate=true: {why}, and the evaluators simulate {SIMULATED_HAND!r} only "
+                          f"(docs/datasets.md, 'Hand convention'); drop evaluate=true")
+
+
 def _calls_kernel(guidance, energy, device: str) -> bool:
     """Whether sampling will call the compiled SDF kernel: energy-field guidance (the
     gradient-free caller) of the paper energy with `fused`, on the CPU."""
@@ -343,6 +360,7 @@ def sample(cfg: DictConfig) -> dict:
         # Built here, before the meshes: it checks nfe against the model (a DDPM samples at
         # most its num_steps respaced steps).
         sampler = module.sampler(nfe=nfe, method=cfg.method)
+        _check_evaluable(cfg, ckpt, module, hand)
         # The user's meshes (object=, objects_file=) are all loaded and repaired before the
         # first sampling (after the checkpoint, which takes a second where a repair can
         # take ten), so that a bad one fails before the others' work. A dataset's objects

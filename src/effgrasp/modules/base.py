@@ -116,6 +116,7 @@ class GraspGenerationModule(L.LightningModule):
         # and only fill in what it did not say (a checkpoint loaded for sampling has no
         # DataModule, so everything comes from the checkpoint).
         self._check_resumed_bounds(checkpoint)
+        self._check_resumed_hand(meta)
         self.data_info = {k: meta[k] for k in ("dataset", "bounds", "num_points", "hand_convention") if k in meta} \
             | self.data_info | {"rotation": self.rotation}
 
@@ -143,6 +144,16 @@ class GraspGenerationModule(L.LightningModule):
                            f"{gap:.4g} apart), so fine-tuning starts from a network that reads the states differently; "
                            f"data.bounds of the run it came from keeps them equal")
 
+    def _check_resumed_hand(self, meta: dict) -> None:
+        """Refuse to resume a model of one hand's states on data that says they pose
+        another (`data.hand_convention` changed): its samples would be labelled, and
+        judged, as the other hand's."""
+        now, then = self.data_info.get("hand_convention"), meta.get("hand_convention")
+        if "dataset" in self.data_info and now and then and now != then:
+            raise ConfigError(f"the checkpoint was trained on states of hand_convention={then!r}, and data "
+                              f"'{self.data_info['dataset']}' now says {now!r}; resume with "
+                              f"data.hand_convention={then}, or start a new run from its weights (init_from=...)")
+
     def _check_resumed_bounds(self, checkpoint: dict) -> None:
         """Refuse to resume onto a DataModule that normalises with other bounds than the
         checkpoint's: Lightning restores the checkpoint's after `setup` copied the data's,
@@ -156,8 +167,10 @@ class GraspGenerationModule(L.LightningModule):
         gap = max(float((old_lower.cpu() - self.lower.cpu()).abs().max()),
                   float((old_upper.cpu() - self.upper.cpu()).abs().max()))
         if gap > 1e-6:
-            raise ConfigError(f"the checkpoint's normalisation bounds differ from data '{self.data_info['dataset']}' "
-                             f"with bounds={self.data_info.get('bounds')!r} by up to {gap:.4g} (the bounds it "
+            was = (checkpoint.get("effgrasp") or {}).get("bounds")
+            raise ConfigError(f"the checkpoint's normalisation bounds (bounds={was!r}) differ from data "
+                              f"'{self.data_info['dataset']}' with bounds={self.data_info.get('bounds')!r} by up to "
+                              f"{gap:.4g} (the bounds it "
                              f"computes changed since the checkpoint, or other data); resume with the data settings "
                              f"it was trained with, or start a new run from its weights (init_from=...)")
 

@@ -388,8 +388,9 @@ def _check_hand(hand: dict, source: str) -> None:
     if name is not None and name != SIMULATED_HAND:
         raise ValueError(
             f"{source}: field 'hand.name' is {name!r}; the evaluators (pybullet and MuJoCo) simulate "
-            f"{SIMULATED_HAND!r} only, and a state of another hand description (such as DGA's URDF, whose joints "
-            f"and root frame differ) means another pose on it (docs/datasets.md, 'Hand convention')"
+            f"{SIMULATED_HAND!r} only, and the states of another hand description (such as DGA's URDF: other "
+            f"thumb sign and root frame) are other poses on it. Files in a DGA layout made on the simulated hand: "
+            f"export them with --hand-convention gymnasium_mjcf (docs/datasets.md, 'Hand convention')"
         )
     joints = hand.get("joint_names")
     if joints is not None:
