@@ -140,9 +140,9 @@ class GraspGenerationModule(L.LightningModule):
         gap = max(float((init[0] - self.lower.cpu()).abs().max()), float((init[1] - self.upper.cpu()).abs().max()))
         if gap > 1e-6:
             rank_zero_warn(f"init_from={init[2]}: its weights were trained on states normalised with other bounds "
-                           f"than data '{dataset}' gives (up to "
-                           f"{gap:.4g} apart), so fine-tuning starts from a network that reads the states differently; "
-                           f"data.bounds of the run it came from keeps them equal")
+                           f"than data '{dataset}' gives (up to {gap:.4g} apart), so fine-tuning starts from a "
+                           f"network that reads the states differently; data.bounds of the run it came from keeps "
+                           f"them equal")
 
     def _check_resumed_hand(self, meta: dict) -> None:
         """Refuse to resume a model of one hand's states on data that says they pose
@@ -170,9 +170,9 @@ class GraspGenerationModule(L.LightningModule):
             was = (checkpoint.get("effgrasp") or {}).get("bounds")
             raise ConfigError(f"the checkpoint's normalisation bounds (bounds={was!r}) differ from data "
                               f"'{self.data_info['dataset']}' with bounds={self.data_info.get('bounds')!r} by up to "
-                              f"{gap:.4g} (the bounds it "
-                             f"computes changed since the checkpoint, or other data); resume with the data settings "
-                             f"it was trained with, or start a new run from its weights (init_from=...)")
+                              f"{gap:.4g} (the bounds it computes changed since the checkpoint, or other data); "
+                              f"resume with the data settings it was trained with, or start a new run from its "
+                              f"weights (init_from=...)")
 
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):
