@@ -196,6 +196,9 @@ def test_only_a_results_folder_feeds_the_results_page_beside_it(tmp_path, monkey
         return [results / "main.md"]
 
     monkeypatch.setattr(report, "write_reports", fake_reports)
+    for folder in ("smoke", "results"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "main_cells.json").write_text("[]")
     cli._report(tmp_path / "smoke")  # a side folder beside RESULTS.md
     assert page.read_text() == "# Results\n"
     cli._report(tmp_path / "results")
@@ -211,3 +214,69 @@ def test_an_interrupted_study_says_how_to_resume(tmp_path, monkeypatch, capsys) 
     monkeypatch.setattr("effgrasp.study.run_study", interrupted)
     assert cli.main(["main", "--results", str(tmp_path / "r"), "--logs", str(tmp_path / "l")]) == 130
     assert "the same command resumes" in capsys.readouterr().err
+
+
+def _record(cell: str, **options) -> dict:
+    return {"cell": cell, "options": {**StudyOptions().settings(), **options}}
+
+
+def test_a_run_of_some_cells_keeps_the_tables_other_rows(tmp_path) -> None:
+    """Bug: `--only flow` (or any run whose logs hold none of the published cells, as on a
+    fresh clone) rewrote the table with its own cells only: 5 rows became 1."""
+    from effgrasp.study.runner import table_records
+
+    results = tmp_path / "results"
+    results.mkdir()
+    old = [_record(c.name) | {"old": True} for c in cells_of("main")]
+    (results / "main_cells.json").write_text(json.dumps(old))
+    new = [_record("flow") | {"old": False}]
+    merged = table_records(results, "main", new)
+    assert [r["cell"] for r in merged] == [c.name for c in cells_of("main")]
+    assert [r["old"] for r in merged if r["cell"] == "flow"] == [False]
+    assert sum(r["old"] for r in merged) == len(old) - 1
+    # rows of other settings are another table's: not kept
+    (results / "main_cells.json").write_text(json.dumps([_record("ddpm", grasps=99)]))
+    assert [r["cell"] for r in table_records(results, "main", new)] == ["flow"]
+
+
+def test_study_folders_and_report_inputs_are_checked_before_any_cell(tmp_path, capsys) -> None:
+    """Bug: --results FILE sampled and simulated every cell, then crashed in mkdir; an
+    empty or missing --results made `report` print nothing and exit 0."""
+    from effgrasp.cli.study import main
+
+    a_file = tmp_path / "afile"
+    a_file.write_text("x")
+    for argv, words in ((["main", "--results", str(a_file)], "--results"),
+                        (["main", "--logs", str(a_file)], "--logs"),
+                        (["main", "--logs", str(tmp_path / "res" / "logs"), "--results", str(tmp_path / "res")],
+                         "is inside --results"),
+                        (["report", "--results", str(tmp_path / "none")], "no such folder")):
+        with pytest.raises(SystemExit) as info:
+            main(argv + ["--objects", "1", "--grasps", "1"])
+        assert info.value.code == 2
+        assert words in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit):
+        main(["report", "--results", str(tmp_path / "empty")])
+    assert "no <study>_cells.json there" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["main", "--split", "foo"])
+    assert "invalid choice: 'foo'" in capsys.readouterr().err
+
+
+def test_report_keeps_the_figure_whose_grasp_files_are_not_here(tmp_path) -> None:
+    """Bug: `effgrasp-study report` on a fresh clone dropped the qualitative figure's link
+    from main.md (its grasp files live in the git-ignored logs), though the PNG was kept."""
+    import shutil
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "results"
+    results = tmp_path / "results"
+    results.mkdir()
+    records = json.loads((docs / "main_cells.json").read_text())
+    for r in records:  # as on a fresh clone: the cells' grasp files are not there
+        r["grasps"] = str(tmp_path / "logs" / r["cell"] / "grasps.pt")
+    (results / "main_cells.json").write_text(json.dumps(records))
+    shutil.copy(docs / "qualitative.png", results)
+    write_reports(results)
+    assert "![grasps](qualitative.png)" in (results / "main.md").read_text()

@@ -32,7 +32,8 @@ def _parser() -> OneLineArgumentParser:
     p.add_argument("--grasps", type=int, default=d.grasps, help=f"grasps per object (default {d.grasps})")
     p.add_argument("--nfe", type=int, default=d.nfe, help=f"steps where a cell does not set them (default {d.nfe})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"sampling seed (default {d.seed})")
-    p.add_argument("--split", default=d.split, help=f"synthetic split whose objects are sampled (default {d.split})")
+    p.add_argument("--split", default=d.split, choices=("train", "val", "test"),
+                   help=f"synthetic split whose objects are sampled (default {d.split})")
     p.add_argument("--engine", default=d.engine, choices=["pybullet", "mujoco", "both"],
                    help=f"simulator(s) of the verdicts (default {d.engine})")
     p.add_argument("--workers", type=int, default=None, help="simulation processes (default: all cores)")
@@ -52,6 +53,10 @@ def _parser() -> OneLineArgumentParser:
 def _report(results: Path) -> None:
     from ..study.report import update_results_md, write_reports
 
+    if not results.is_dir():
+        raise UserError(f"--results {results}: no such folder (the tables of a study run are written there)")
+    if not any(results.glob("*_cells.json")):
+        raise UserError(f"--results {results}: no <study>_cells.json there; run a study into it first")
     written = write_reports(results)
     for path in written:
         print(path)
@@ -66,8 +71,18 @@ def _report(results: Path) -> None:
         print(f"[effgrasp-study] {gather} does not exist: tables written under {results} only")
 
 
-#: The settings that make a study's table; a table of other settings is another table.
-_TABLE_SETTINGS = ("split", "objects", "grasps", "nfe", "seed", "engine")
+
+
+def _check_folders(logs: Path, results: Path) -> None:
+    """Refuse, before any cell runs (hours at full size), folders the run cannot write:
+    a path that is a file, and logs inside the results folder (docs/results by default,
+    which is committed)."""
+    for option, path in (("--logs", logs), ("--results", results)):
+        if path.exists() and not path.is_dir():
+            raise UserError(f"{option} {path}: is a file; a folder was expected")
+    if logs.resolve().is_relative_to(results.resolve()):
+        raise UserError(f"--logs {logs} is inside --results {results}: the cells' grasp files would go into the "
+                        f"tables' folder; give --logs a folder of its own (default logs/studies)")
 
 
 def _check_results_folder(study: str, options, results: Path, replace: bool) -> None:
@@ -88,7 +103,9 @@ def _check_results_folder(study: str, options, results: Path, replace: bool) -> 
     except (ValueError, LookupError, TypeError):
         return  # not a table this tool wrote: run_study rewrites it as before
     mine = dataclasses.asdict(options)
-    differ = [k for k in _TABLE_SETTINGS if k in recorded and recorded[k] != mine[k]]
+    from ..study.runner import TABLE_SETTINGS
+
+    differ = [k for k in TABLE_SETTINGS if k in recorded and recorded[k] != mine[k]]
     if differ:
         theirs = ", ".join(f"{k}={recorded[k]}" for k in differ)
         ours = ", ".join(f"{k}={mine[k]}" for k in differ)
@@ -121,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                                ddpm_ckpt=args.ddpm_ckpt, heldout_ckpt=args.heldout_ckpt)
         only = [c.strip() for c in args.only.split(",")] if args.only else None
         if not args.dry_run:
+            _check_folders(Path(args.logs), Path(args.results))
             _check_results_folder(args.study, options, Path(args.results), args.replace_results)
         run_study(args.study, options, Path(args.logs), Path(args.results), only=only, dry_run=args.dry_run)
         if not args.dry_run:

@@ -229,6 +229,9 @@ def write_reports(results: Path) -> list[Path]:
         if study == "main":
             parts += ["", "Paired differences (same objects, bootstrap over objects):", "", _claims(records)]
             grid = _qualitative(records, results / "qualitative.png")
+            if grid is None and (results / "qualitative.png").is_file():
+                # the grasp files live in the (git-ignored) logs: keep the figure drawn when they existed
+                grid = results / "qualitative.png"
             if grid is not None:
                 parts += ["", f"![grasps]({grid.name})"]
                 written.append(grid)

@@ -27,7 +27,8 @@ from ..atomic import atomic_write_bytes, atomic_write_json
 from ..errors import ConfigError
 from .cells import Cell, StudyOptions, cells_of, file_digest
 
-__all__ = ["cell_dir", "load_records", "run_digest", "run_study", "write_table", "TABLE_COLUMNS"]
+__all__ = ["cell_dir", "load_records", "run_digest", "run_study", "table_records", "write_table", "TABLE_COLUMNS",
+           "TABLE_SETTINGS"]
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -148,6 +149,30 @@ def load_records(logs: Path, study: str, options: StudyOptions) -> list[dict]:
     return out
 
 
+#: The settings that make a study's table; a table of other settings is another table.
+TABLE_SETTINGS = ("split", "objects", "grasps", "nfe", "seed", "engine")
+
+
+def table_records(results: Path, study: str, records: list[dict]) -> list[dict]:
+    """`records` (the finished cells under --logs) with the rows of the table already in
+    `results` that they lack, at the same settings, in the study's order: a run of one
+    cell (`--only`), or from a fresh clone whose logs hold none of the published cells,
+    replaces that cell's row, not the table."""
+    table = Path(results) / f"{study}_cells.json"
+    try:
+        old = json.loads(table.read_text()) if table.is_file() else []
+    except ValueError:
+        old = []
+    if not isinstance(old, list) or not records:
+        return records
+    mine = records[0].get("options", {})
+    have = {r["cell"] for r in records}
+    kept = [r for r in old if isinstance(r, dict) and r.get("cell") not in have
+            and all((r.get("options") or {}).get(k) == mine.get(k) for k in TABLE_SETTINGS)]
+    order = {c.name: i for i, c in enumerate(cells_of(study))}
+    return sorted(records + kept, key=lambda r: order.get(r["cell"], len(order)))
+
+
 def write_table(results: Path, study: str, records: list[dict]) -> tuple[Path, Path]:
     """`<results>/<study>_cells.csv` and `.json` from the records (atomic)."""
     results = Path(results)
@@ -246,7 +271,7 @@ def run_study(study: str, options: StudyOptions, logs: Path, results: Path, only
             record = _run_cell(cell, options, directory)
         atomic_write_json(directory / "cell.json", record)
         ran.setdefault(digest, cell)
-        write_table(results, study, load_records(logs, study, options))
+        write_table(results, study, table_records(results, study, load_records(logs, study, options)))
     records = load_records(logs, study, options)
-    write_table(results, study, records)
+    write_table(results, study, table_records(results, study, records))
     return records
