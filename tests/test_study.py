@@ -280,3 +280,11 @@ def test_report_keeps_the_figure_whose_grasp_files_are_not_here(tmp_path) -> Non
     shutil.copy(docs / "qualitative.png", results)
     write_reports(results)
     assert "![grasps](qualitative.png)" in (results / "main.md").read_text()
+
+
+def test_div_is_a_dash_where_it_is_undefined() -> None:
+    from effgrasp.study.report import _table
+
+    row = {"label": "x", "sim": {"div": 0.0, "div_objects": 0, "pen_mm": 1.0, "n": 2}, "per_object": []}
+    assert "| 1.00 | - |" in _table([row])
+    assert "| 1.00 | 0.250 |" in _table([{**row, "sim": {**row["sim"], "div": 0.25, "div_objects": 1}}])

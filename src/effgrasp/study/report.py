@@ -86,7 +86,8 @@ def _table(records: list[dict], extra: list[tuple[str, str]] | None = None) -> s
     for r in records:
         sim = r.get("sim", {})
         cells = [r["label"], *[_metric_cell(r, key) for key, _ in METRICS], _fmt(sim.get("pen_mm"), 2),
-                 _fmt(sim.get("div"), 3), _fmt(sim.get("agreement")), _fmt(r.get("ms_per_grasp")),
+                 # Div is undefined (not 0) where no object has two successful grasps
+                 _fmt(sim.get("div") if sim.get("div_objects", 1) else None, 3), _fmt(sim.get("agreement")), _fmt(r.get("ms_per_grasp")),
                  str(sim.get("n", "-"))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
