@@ -130,6 +130,11 @@ class GraspGenerationModule(L.LightningModule):
             return str(info["hand_convention"])
         return "gymnasium_mjcf" if info.get("dataset") in (None, "synthetic") else "dga_urdf"
 
+    def _bounds_gap(self, lower: torch.Tensor, upper: torch.Tensor) -> float:
+        """Largest difference between (D,) bounds and this module's (the data's, after setup)."""
+        return max(float((lower.cpu() - self.lower.cpu()).abs().max()),
+                   float((upper.cpu() - self.upper.cpu()).abs().max()))
+
     def _warn_if_init_bounds_differ(self, dataset: str) -> None:
         """Fine-tuning (`init_from`) on data normalised with other bounds is allowed (a new
         dataset), but the weights then meet states mapped differently from the ones they
@@ -137,7 +142,7 @@ class GraspGenerationModule(L.LightningModule):
         init = self.init_bounds
         if init is None or init[0].shape != self.lower.shape:
             return
-        gap = max(float((init[0] - self.lower.cpu()).abs().max()), float((init[1] - self.upper.cpu()).abs().max()))
+        gap = self._bounds_gap(init[0], init[1])
         if gap > 1e-6:
             rank_zero_warn(f"init_from={init[2]}: its weights were trained on states normalised with other bounds "
                            f"than data '{dataset}' gives (up to {gap:.4g} apart), so fine-tuning starts from a "
@@ -164,8 +169,7 @@ class GraspGenerationModule(L.LightningModule):
         old_lower, old_upper = state.get("lower"), state.get("upper")
         if old_lower is None or old_upper is None or old_lower.shape != self.lower.shape:
             return
-        gap = max(float((old_lower.cpu() - self.lower.cpu()).abs().max()),
-                  float((old_upper.cpu() - self.upper.cpu()).abs().max()))
+        gap = self._bounds_gap(old_lower, old_upper)
         if gap > 1e-6:
             was = (checkpoint.get("effgrasp") or {}).get("bounds")
             raise ConfigError(f"the checkpoint's normalisation bounds (bounds={was!r}) differ from data "
