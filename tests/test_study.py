@@ -288,3 +288,17 @@ def test_div_is_a_dash_where_it_is_undefined() -> None:
     row = {"label": "x", "sim": {"div": 0.0, "div_objects": 0, "pen_mm": 1.0, "n": 2}, "per_object": []}
     assert "| 1.00 | - |" in _table([row])
     assert "| 1.00 | 0.250 |" in _table([{**row, "sim": {**row["sim"], "div": 0.25, "div_objects": 1}}])
+
+
+def test_one_object_gives_no_interval_and_an_empty_only_is_refused(capsys) -> None:
+    """Bugs: one object printed `50.0 [50.0, 50.0]` as a 95 % interval; `--only ""` ran
+    every cell and `--only flow,` looked for a cell named ''."""
+    from effgrasp.cli.study import main
+    from effgrasp.study.report import _metric_cell
+
+    assert all(np.isnan(bootstrap_ci(np.array([50.0]))))
+    assert _metric_cell({"per_object": [{"name": "a", "suc6_pybullet": 50.0}]}, "suc6_pybullet") == "50.0 [-]"
+    for only in ("", "flow,"):
+        with pytest.raises(SystemExit) as info:
+            main(["main", "--only", only, "--dry-run"])
+        assert info.value.code == 2 and "expected comma-separated cell names" in capsys.readouterr().err

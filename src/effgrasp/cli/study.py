@@ -136,7 +136,11 @@ def main(argv: list[str] | None = None) -> int:
         options = StudyOptions(split=args.split, objects=args.objects, grasps=args.grasps, nfe=args.nfe,
                                seed=args.seed, engine=args.engine, workers=args.workers, flow_ckpt=args.flow_ckpt,
                                ddpm_ckpt=args.ddpm_ckpt, heldout_ckpt=args.heldout_ckpt)
-        only = [c.strip() for c in args.only.split(",")] if args.only else None
+        only = None
+        if args.only is not None:
+            only = [c.strip() for c in args.only.split(",")]
+            if not all(only):  # "" or "flow," would run every cell, or look for a cell named ""
+                raise ConfigError(f"--only {args.only!r}: expected comma-separated cell names (effgrasp-study list)")
         if not args.dry_run:
             _check_folders(Path(args.logs), Path(args.results))
             _check_results_folder(args.study, options, Path(args.results), args.replace_results)

@@ -34,10 +34,12 @@ METRICS = (("suc6_pybullet", "Suc.6 pb"), ("suc6_mujoco", "Suc.6 MJ"), ("suc1_py
 
 
 def bootstrap_ci(values: np.ndarray, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean of `values (n_objects,)`."""
+    """Percentile bootstrap interval of the mean of `values (n_objects,)`; NaN for fewer
+    than two objects (resampling one object gives it back every time: a zero-width
+    "interval" that says nothing)."""
     values = np.asarray(values, dtype=float)
     values = values[np.isfinite(values)]
-    if values.size == 0:
+    if values.size < 2:
         return float("nan"), float("nan")
     rng = np.random.default_rng(seed)
     means = values[rng.integers(0, values.size, (n_boot, values.size))].mean(axis=1)
@@ -77,6 +79,8 @@ def _metric_cell(record: dict, metric: str) -> str:
     if not np.isfinite(values).any():
         return "-"
     lo, hi = bootstrap_ci(values)
+    if not np.isfinite(lo):
+        return f"{np.nanmean(values):.1f} [-]"  # one object: no interval over objects
     return f"{np.nanmean(values):.1f} [{lo:.1f}, {hi:.1f}]"
 
 
@@ -193,7 +197,8 @@ def _claims(records: list[dict]) -> str:
             if a.size != b.size or not np.isfinite(a).any():
                 continue
             d, lo, hi = paired_difference_ci(a, b)
-            lines.append(f"- flow_eff - {other}, {metric}: {d:+.1f} points [{lo:+.1f}, {hi:+.1f}]")
+            interval = f"[{lo:+.1f}, {hi:+.1f}]" if np.isfinite(lo) else "[-: one object]"
+            lines.append(f"- flow_eff - {other}, {metric}: {d:+.1f} points {interval}")
     return "\n".join(lines)
 
 
