@@ -248,6 +248,7 @@ def test_study_folders_and_report_inputs_are_checked_before_any_cell(tmp_path, c
     a_file.write_text("x")
     for argv, words in ((["main", "--results", str(a_file)], "--results"),
                         (["main", "--logs", str(a_file)], "--logs"),
+                        (["main", "--logs", str(a_file / "sub")], "is a file, not a folder"),
                         (["main", "--logs", str(tmp_path / "res" / "logs"), "--results", str(tmp_path / "res")],
                          "is inside --results"),
                         (["report", "--results", str(tmp_path / "none")], "no such folder")):

@@ -16,8 +16,8 @@ from typing import NoReturn
 
 from ..errors import InputError
 
-__all__ = ["USER_ERRORS", "OneLineArgumentParser", "UserError", "check_output", "fail", "one_line", "report",
-           "unwrap_instantiation_error"]
+__all__ = ["USER_ERRORS", "OneLineArgumentParser", "UserError", "check_output", "check_output_dir", "fail",
+           "one_line", "report", "unwrap_instantiation_error"]
 
 
 class UserError(Exception):
@@ -74,6 +74,31 @@ class OneLineArgumentParser(argparse.ArgumentParser):
         fail(self.prog, f"{message} (see {self.prog} --help)")
 
 
+def _check_writable_below(out: Path, option: str) -> None:
+    """`out` can be created: its nearest existing ancestor is a folder this process can
+    write in (the writers create the missing folders in between)."""
+    existing = next((p for p in out.absolute().parents if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise UserError(f"{option}{out}: {existing} is a file, not a folder")
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise UserError(f"{option}{out}: cannot write in {existing} (permission denied)")
+
+
+def check_output_dir(path: str | os.PathLike[str], option: str) -> Path:
+    """`check_output` for an output folder: refuse, before any work, a path that is a
+    file or lies below one, or in a folder this process cannot write in.
+
+    Raises:
+        UserError: naming `option`, the path and what is wrong.
+    """
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{option}{out}: is a file; a folder was expected")
+    if not out.exists():
+        _check_writable_below(out, option)
+    return out
+
+
 def check_output(path: str | os.PathLike[str], option: str,
                  inputs: Iterable[str | os.PathLike[str] | None] = ()) -> Path:
     """Refuse, before any work, an output path that a write would destroy the wrong file at.
@@ -94,11 +119,7 @@ def check_output(path: str | os.PathLike[str], option: str,
     out = Path(path)
     if out.is_dir():
         raise UserError(f"{option}{out}: is a directory; give a file path")
-    existing = next((p for p in out.absolute().parents if p.exists()), None)
-    if existing is not None and not existing.is_dir():
-        raise UserError(f"{option}{out}: {existing} is a file, not a folder")
-    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-        raise UserError(f"{option}{out}: cannot write in {existing} (permission denied)")
+    _check_writable_below(out, option)
     for source in inputs:
         if source is None:
             continue

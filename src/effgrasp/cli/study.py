@@ -17,7 +17,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .errors import USER_ERRORS, OneLineArgumentParser, UserError, fail
+from .errors import USER_ERRORS, OneLineArgumentParser, UserError, check_output_dir, fail
 
 __all__ = ["main"]
 
@@ -74,12 +74,11 @@ def _report(results: Path) -> None:
 
 
 def _check_folders(logs: Path, results: Path) -> None:
-    """Refuse, before any cell runs (hours at full size), folders the run cannot write:
-    a path that is a file, and logs inside the results folder (docs/results by default,
+    """Refuse, before any cell runs (hours at full size), folders the run cannot write
+    (`check_output_dir`: a file, below a file, unwritable), and logs inside the results folder (docs/results by default,
     which is committed)."""
-    for option, path in (("--logs", logs), ("--results", results)):
-        if path.exists() and not path.is_dir():
-            raise UserError(f"{option} {path}: is a file; a folder was expected")
+    for option, path in (("--logs ", logs), ("--results ", results)):
+        check_output_dir(path, option)
     if logs.resolve().is_relative_to(results.resolve()):
         raise UserError(f"--logs {logs} is inside --results {results}: the cells' grasp files would go into the "
                         f"tables' folder; give --logs a folder of its own (default logs/studies)")
