@@ -184,3 +184,10 @@ def test_hand_record_labels_dga_states_posed_on_the_simulated_hand() -> None:
     assert hand_record(None, "dga_urdf")["name"] == "shadowhand_dga_urdf"
     urdf = SimpleNamespace(record=lambda: {"name": "shadowhand", "urdf": "dga.urdf"})
     assert hand_record(urdf, "dga_urdf") == {"name": "shadowhand", "urdf": "dga.urdf"}  # the hand given is the truth
+
+
+def test_the_simulated_hand_is_the_default_hands_name() -> None:
+    from effgrasp.io.grasps import GYMNASIUM_HAND, default_hand
+    from effgrasp.sim.evaluate import SIMULATED_HAND
+
+    assert default_hand()["name"] == GYMNASIUM_HAND == SIMULATED_HAND

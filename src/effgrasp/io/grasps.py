@@ -44,6 +44,10 @@ FORMAT = "effgrasp.grasps/1"
 STATE_DIM = 33
 
 
+#: The name of the default (gymnasium-robotics) hand's record: the hand the simulators run.
+GYMNASIUM_HAND = "shadowhand_gymnasium_robotics"
+
+
 def default_hand() -> dict:
     """Description of the default hand (gymnasium-robotics ShadowHand)."""
     try:
@@ -52,7 +56,7 @@ def default_hand() -> dict:
         mjcf = str(shadowhand_mjcf_path())
     except FileNotFoundError:
         mjcf = None
-    return {"name": "shadowhand_gymnasium_robotics", "mjcf": mjcf}
+    return {"name": GYMNASIUM_HAND, "mjcf": mjcf}
 
 
 #: Hand conventions of states (`data_modules`' `hand_convention`).
@@ -73,7 +77,7 @@ def hand_record(hand: Any | None, convention: str | None) -> dict:
         convention: `HAND_CONVENTIONS` member, or None (the hand's own).
     """
     record = dict(hand.record()) if hand is not None else default_hand()
-    if convention == "dga_urdf" and record.get("name") == default_hand()["name"]:
+    if convention == "dga_urdf" and record.get("name") == GYMNASIUM_HAND:
         return {"name": "shadowhand_dga_urdf", "convention": "dga_urdf",
                 "note": "states pose DGA's ShadowHand URDF (sr_grasp_description), not the simulated MJCF hand"}
     return record

@@ -379,6 +379,7 @@ def evaluate(
     return metrics
 
 
+# = effgrasp.io.grasps.GYMNASIUM_HAND, written out: this module imports no torch at start-up
 SIMULATED_HAND = "shadowhand_gymnasium_robotics"
 
 
