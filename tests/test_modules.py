@@ -163,6 +163,22 @@ def test_ddpm_physics_losses_train_and_are_off_by_default(tmp_path, data_root) -
         DiffusionModule(build_net("small", 33), physics_weights={"pen": 1.0})
 
 
+def test_ddpm_physics_losses_refuse_dga_states_on_the_mjcf_hand(tmp_path, data_root) -> None:
+    weights = {"erf": 0.3, "spf": 1.0, "srf": 1.0}
+    dga = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8)
+    with pytest.raises(ConfigError, match=r"hand_convention=dga_urdf.*model\.hand_urdf"):
+        _trainer(tmp_path, max_steps=1, enable_checkpointing=False).fit(
+            DiffusionModule(build_net("small", 33), nfe=2, physics_weights=weights, physics_points=64), dga)
+    # the same files labelled as poses of the simulated hand train, and so do DGA states without physics losses
+    mjcf = DexGraspNetDataModule(root=data_root, num_points=128, batch_size=8, hand_convention="gymnasium_mjcf")
+    trainer = _trainer(tmp_path, max_steps=1, enable_checkpointing=False)
+    trainer.fit(DiffusionModule(build_net("small", 33), nfe=2, physics_weights=weights, physics_points=64), mjcf)
+    assert trainer.global_step == 1
+    trainer = _trainer(tmp_path, max_steps=1, enable_checkpointing=False)
+    trainer.fit(DiffusionModule(build_net("small", 33), nfe=2), dga)
+    assert trainer.global_step == 1
+
+
 @pytest.mark.parametrize("cls", [FlowMatchingModule, DiffusionModule])
 def test_fast_dev_run_on_the_shipped_synthetic_dataset(tmp_path, cls) -> None:
     from data_modules.synthetic import SyntheticDataModule

@@ -51,7 +51,8 @@ class DiffusionModule(GraspGenerationModule):
         loss_type: "l1" (DGA) or "l2".
         physics_weights: DGA's optional physics training losses on the predicted clean
             state, as {"erf": w, "spf": w, "srf": w} (None: off, the default). They need
-            the hand the states belong to (`hand_urdf`, default gymnasium-robotics MJCF).
+            the hand the states belong to (`hand_urdf`, default gymnasium-robotics MJCF;
+            refused at setup for a DGA dataset's states without it).
         physics_points: object points per grasp used by those losses.
         nfe: respaced sampling steps, capped at num_steps (the capped value is stored).
         method: "ancestral", the DDPM's only one ("euler", in older configs and
@@ -59,7 +60,8 @@ class DiffusionModule(GraspGenerationModule):
         **kwargs: see `GraspGenerationModule`.
 
     Raises:
-        ConfigError: a schedule, nfe, method, physics weight or point count out of range.
+        ConfigError: a schedule, nfe, method, physics weight or point count out of range;
+            at setup, physics losses on a DGA dataset's states without `hand_urdf`.
     """
 
     kind = "ddpm"
@@ -88,6 +90,28 @@ class DiffusionModule(GraspGenerationModule):
         self.physics_weights = weights or None  # {} is off, as None is
         check_count("physics_points", physics_points)
         self._hand = None
+
+    def setup(self, stage: str) -> None:
+        super().setup(stage)
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        self._check_physics_hand(getattr(dm, "hand_convention", None))
+
+    def _check_physics_hand(self, convention: str | None) -> None:
+        """Refuse physics losses that would pose a DGA dataset's states on the MJCF hand.
+
+        Those states pose DGA's URDF hand (the last thumb joint has the opposite sign, the
+        root frame differs), so the losses would push the model towards other grasps'
+        physics for the whole run; the sampling callback only warns, as it only reports.
+
+        Raises:
+            ConfigError: physics weights are on, the states are "dga_urdf" and no
+                `hand_urdf` is given.
+        """
+        if self.physics_weights is not None and convention == "dga_urdf" and self.hparams.hand_urdf is None:
+            raise ConfigError("model.physics_weights: this dataset's states pose DGA's ShadowHand URDF "
+                              "(hand_convention=dga_urdf), and the physics losses would pose them on the "
+                              "gymnasium-robotics MJCF hand; set model.hand_urdf to DGA's URDF, or "
+                              "model.physics_weights=null (docs/datasets.md, 'Hand convention')")
 
     def _physics_loss(self, batch: dict, x0_hat: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         from ..energy.batched import batched_original_terms
