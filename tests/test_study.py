@@ -133,6 +133,18 @@ def test_missing_checkpoint_and_unknown_cell_are_named(tmp_path) -> None:
         run_study("main", opts, tmp_path / "l", tmp_path / "r", only=["nope"], progress=False)
 
 
+def test_real_objects_list_goes_beside_the_cells(tmp_path, capsys) -> None:
+    """The generalisation cells sample from `<logs>/real_objects.json`: with --logs
+    elsewhere, nothing is read from or written into logs/studies."""
+    run_study("generalisation", StudyOptions(), tmp_path / "l", tmp_path / "r", dry_run=True, progress=False)
+    out = capsys.readouterr().out
+    assert f"objects_file={tmp_path / 'l' / 'real_objects.json'}" in out
+    assert "logs/studies" not in out
+    mine = StudyOptions(real_objects_file=str(tmp_path / "mine.json"))
+    run_study("generalisation", mine, tmp_path / "l", tmp_path / "r", dry_run=True, progress=False)
+    assert f"objects_file={tmp_path / 'mine.json'}" in capsys.readouterr().out
+
+
 def test_real_objects_are_hand_sized_and_sample_from_an_objects_file(tmp_path) -> None:
     import trimesh
 
@@ -263,6 +275,30 @@ def test_study_folders_and_report_inputs_are_checked_before_any_cell(tmp_path, c
     with pytest.raises(SystemExit):
         main(["main", "--split", "foo"])
     assert "invalid choice: 'foo'" in capsys.readouterr().err
+
+
+def test_report_names_a_corrupt_table_and_writes_no_page(tmp_path, capsys) -> None:
+    """Bug: `effgrasp-study report` over a truncated or hand-edited table ended in a
+    JSONDecodeError / KeyError traceback."""
+    from pathlib import Path
+
+    from effgrasp.cli.study import main
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "results"
+    good = json.loads((docs / "ablation_cells.json").read_text())
+    for body, words in (('[{"cell": "a", ', "not valid JSON"), ('{"cells": []}', "expected a JSON list"),
+                        (json.dumps([{"cell": "a"}]), "not a table effgrasp-study wrote (KeyError: 'options')")):
+        results = tmp_path / f"r{len(words)}" / "results"
+        results.mkdir(parents=True)
+        (results / "ablation_cells.json").write_text(json.dumps(good))
+        (results / "main_cells.json").write_text(body)
+        with pytest.raises(SystemExit) as info:
+            main(["report", "--results", str(results)])
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and "main_cells.json" in err and words in err, err
+        assert "Traceback" not in err
+        if words != "not a table effgrasp-study wrote (KeyError: 'options')":
+            assert not (results / "ablation.md").exists()  # every table is read before any page is written
 
 
 def test_report_keeps_the_figure_whose_grasp_files_are_not_here(tmp_path) -> None:

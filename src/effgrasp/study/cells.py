@@ -98,7 +98,8 @@ class StudyOptions:
         flow_ckpt, ddpm_ckpt: the two checkpoints.
         n_surface_points: hand points of the energies.
         real_objects_file: where the generalisation study's list of real meshes is
-            written (`effgrasp.study.objects`).
+            written (`effgrasp.study.objects`); None: `real_objects.json` in the
+            study's logs folder (`run_study` fills it in).
     """
 
     split: str = "test"
@@ -111,7 +112,7 @@ class StudyOptions:
     flow_ckpt: str = "checkpoints/synthetic_small.ckpt"
     ddpm_ckpt: str = "checkpoints/synthetic_small_ddpm.ckpt"
     n_surface_points: int = 2048
-    real_objects_file: str = "logs/studies/real_objects.json"
+    real_objects_file: str | None = None
     heldout_ckpt: str = "checkpoints/synthetic_small_heldout.ckpt"
 
     def checkpoint(self, model: str) -> str:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_write_bytes
+from ..errors import InputError
 
 __all__ = ["bootstrap_ci", "paired_difference_ci", "per_object_values", "update_results_md", "write_reports",
            "PAPER_DEXGRASPNET"]
@@ -166,7 +167,8 @@ def _plot_sensitivity(records: list[dict], path: Path) -> None:
         x = [r["params"]["value"] for r in rows]
         for metric, label in (("suc6_pybullet", "Suc.6 pb"), ("suc6_mujoco", "Suc.6 MJ"), ("valid_pybullet", "valid")):
             ax.plot(x, [np.nanmean(per_object_values(r, metric)) for r in rows], "-o", label=label)
-        ax.plot(x, [r["sim"].get("pen_mm", np.nan) for r in rows], "--", color="grey", label="Pen mm")
+        # markers too: a parameter run at one value (--only) is a single point, which a bare line does not draw
+        ax.plot(x, [r["sim"].get("pen_mm", np.nan) for r in rows], "--s", color="grey", markersize=3, label="Pen mm")
         ax.set_title(param)
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
@@ -220,40 +222,67 @@ def write_reports(results: Path) -> list[Path]:
     study has a figure). Returns the files written."""
     results = Path(results)
     written = []
-    for table in sorted(results.glob("*_cells.json")):
+    tables = {table: _read_table(table) for table in sorted(results.glob("*_cells.json"))}  # all, before any page
+    for table, records in tables.items():
         study = table.name[: -len("_cells.json")]
-        records = json.loads(table.read_text())
         if not records:
             continue
-        opts = records[0]["options"]
-        parts = [f"# Study `{study}`", "",
-                 f"{len(records)} cells; {opts['objects']} objects of the synthetic {opts['split']} split x "
-                 f"{opts['grasps']} grasps, NFE {opts['nfe']} unless the cell sets it, seed {opts['seed']}, "
-                 f"engine {opts['engine']}. Rates in %, with 95 % bootstrap intervals over objects.", "",
-                 f"    effgrasp-study {study} --objects {opts['objects']} --grasps {opts['grasps']} --nfe {opts['nfe']}",
-                 "", _table(records), _paper_rows(study)]
-        if study == "main":
-            parts += ["", "Paired differences (same objects, bootstrap over objects):", "", _claims(records)]
-            grid = _qualitative(records, results / "qualitative.png")
-            if grid is None and (results / "qualitative.png").is_file():
-                # the grasp files live in the (git-ignored) logs: keep the figure drawn when they existed
-                grid = results / "qualitative.png"
-            if grid is not None:
-                parts += ["", f"![grasps]({grid.name})"]
-                written.append(grid)
-        figure = None
-        if study == "nfe":
-            figure = results / "nfe.png"
-            _plot_nfe(records, figure)
-        elif study == "sensitivity":
-            figure = results / "sensitivity.png"
-            _plot_sensitivity(records, figure)
-        if figure is not None and figure.is_file():
-            parts += ["", f"![{study}]({figure.name})"]
-            written.append(figure)
-        out = results / f"{study}.md"
-        atomic_write_bytes(out, ("\n".join(parts) + "\n").encode())
-        written.append(out)
+        try:
+            written += _write_study(results, study, records)
+        except (LookupError, TypeError, ValueError) as exc:  # a record without a field the page prints
+            raise InputError(f"{table}: not a table effgrasp-study wrote ({type(exc).__name__}: {exc}); run the "
+                             f"study into this folder again, or move the file away") from exc
+    return written
+
+
+def _read_table(table: Path) -> list[dict]:
+    """The records of a `<study>_cells.json`.
+
+    Raises:
+        InputError: the file is not JSON, or not a list of records.
+    """
+    try:
+        records = json.loads(table.read_text())
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"{table}: not valid JSON ({exc}); run the study into this folder again, or move the "
+                         f"file away") from exc
+    if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
+        raise InputError(f"{table}: expected a JSON list of cell records, got {type(records).__name__}")
+    return records
+
+
+def _write_study(results: Path, study: str, records: list[dict]) -> list[Path]:
+    """`<study>.md` (and its figure) from one table's records; returns the files written."""
+    written = []
+    opts = records[0]["options"]
+    parts = [f"# Study `{study}`", "",
+             f"{len(records)} cells; {opts['objects']} objects of the synthetic {opts['split']} split x "
+             f"{opts['grasps']} grasps, NFE {opts['nfe']} unless the cell sets it, seed {opts['seed']}, "
+             f"engine {opts['engine']}. Rates in %, with 95 % bootstrap intervals over objects.", "",
+             f"    effgrasp-study {study} --objects {opts['objects']} --grasps {opts['grasps']} --nfe {opts['nfe']}",
+             "", _table(records), _paper_rows(study)]
+    if study == "main":
+        parts += ["", "Paired differences (same objects, bootstrap over objects):", "", _claims(records)]
+        grid = _qualitative(records, results / "qualitative.png")
+        if grid is None and (results / "qualitative.png").is_file():
+            # the grasp files live in the (git-ignored) logs: keep the figure drawn when they existed
+            grid = results / "qualitative.png"
+        if grid is not None:
+            parts += ["", f"![grasps]({grid.name})"]
+            written.append(grid)
+    figure = None
+    if study == "nfe":
+        figure = results / "nfe.png"
+        _plot_nfe(records, figure)
+    elif study == "sensitivity":
+        figure = results / "sensitivity.png"
+        _plot_sensitivity(records, figure)
+    if figure is not None and figure.is_file():
+        parts += ["", f"![{study}]({figure.name})"]
+        written.append(figure)
+    out = results / f"{study}.md"
+    atomic_write_bytes(out, ("\n".join(parts) + "\n").encode())
+    written.append(out)
     return written
 
 

@@ -19,7 +19,7 @@ import json
 import platform
 import subprocess
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -229,6 +229,9 @@ def run_study(study: str, options: StudyOptions, logs: Path, results: Path, only
     """
     from tqdm.auto import tqdm
 
+    if options.real_objects_file is None:
+        # beside the cells: a run with --logs elsewhere leaves nothing in logs/studies
+        options = replace(options, real_objects_file=str(Path(logs) / "real_objects.json"))
     cells = cells_of(study)
     if only:
         unknown = sorted(set(only) - {c.name for c in cells})
