@@ -42,6 +42,25 @@ def test_retrained_checkpoint_makes_new_cells(tmp_path) -> None:
     assert cell.key(opts) != before
 
 
+def test_cell_keys_count_checkpoints_by_content_and_find_older_keys(tmp_path, monkeypatch) -> None:
+    """Bug: a key hashed the checkpoint paths as spelled, so `--flow-ckpt ./checkpoints/...`,
+    an absolute path, or another --heldout-ckpt reran every finished cell (hours)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "flow.ckpt").write_bytes(b"weights")
+    cell = cells_of("main")[2]
+    spelled = [StudyOptions(flow_ckpt=p) for p in ("flow.ckpt", "./flow.ckpt", str(tmp_path / "flow.ckpt"))]
+    assert len({cell.key(o) for o in spelled}) == 1
+    assert cell.key(StudyOptions(flow_ckpt="flow.ckpt", heldout_ckpt="other.ckpt")) == cell.key(spelled[0])
+    assert len({cell.legacy_key(o) for o in spelled}) == 3  # what the old key did
+    # a cell finished under its older key is found, not rerun
+    old = tmp_path / "logs" / "main" / f"{cell.name}-{cell.legacy_key(spelled[1])}"
+    old.mkdir(parents=True)
+    (old / "cell.json").write_text("{}")
+    assert runner.cell_dir(tmp_path / "logs", cell, spelled[1]) == old
+    assert runner.cell_dir(tmp_path / "logs", cell, spelled[2]).name == f"{cell.name}-{cell.key(spelled[2])}"
+    assert runner.run_digest(cell, spelled[0]) == runner.run_digest(cell, spelled[2])
+
+
 def test_bootstrap_intervals() -> None:
     assert bootstrap_ci(np.full(10, 40.0)) == (40.0, 40.0)
     rng = np.random.default_rng(0)

@@ -82,6 +82,9 @@ def file_digest(path: str | Path) -> str | None:
     return _digest(str(p.resolve()), st.st_size, st.st_mtime_ns)
 
 
+_CHECKPOINT_PATHS = ("flow_ckpt", "ddpm_ckpt", "heldout_ckpt")
+
+
 @dataclass(frozen=True)
 class StudyOptions:
     """Settings shared by every cell of a study run.
@@ -155,10 +158,21 @@ class Cell:
 
     def key(self, options: StudyOptions) -> str:
         """A short hash of everything that decides the result, the checkpoint's content
-        included (a retrained model makes new cells): the cell's directory suffix."""
+        included (a retrained model makes new cells): the cell's directory suffix. The
+        checkpoints count by content only: `./checkpoints/x.ckpt`, an absolute path or a
+        copy of the file are the same cell, and another model's path changes nothing."""
+        settings = {k: v for k, v in options.settings().items() if k not in _CHECKPOINT_PATHS}
+        return self._hash(options, settings)
+
+    def legacy_key(self, options: StudyOptions) -> str:
+        """The key of releases before 2026-12-18, which hashed the three checkpoint paths as
+        spelled (`runner.cell_dir` still finds cells finished under it)."""
+        return self._hash(options, options.settings())
+
+    def _hash(self, options: StudyOptions, settings: dict) -> str:
         ckpt = options.checkpoint(self.model)
         blob = json.dumps({"overrides": self.overrides, "model": self.model, "weights": file_digest(ckpt),
-                           **options.settings(), **({"objects": self.objects} if self.objects != "split" else {})},
+                           **settings, **({"objects": self.objects} if self.objects != "split" else {})},
                           sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:8]
 

@@ -58,8 +58,16 @@ def _machine() -> str:
 
 
 def cell_dir(logs: Path, cell: Cell, options: StudyOptions) -> Path:
-    """Where a cell's files go: the settings' hash keeps different runs apart."""
-    return Path(logs) / cell.study / f"{cell.name}-{cell.key(options)}"
+    """Where a cell's files go: the settings' hash keeps different runs apart. A cell
+    finished under its older key (`Cell.legacy_key`, which hashed how the checkpoint
+    paths were spelled) is found there, so that logs of earlier releases are not rerun."""
+    study = Path(logs) / cell.study
+    here = study / f"{cell.name}-{cell.key(options)}"
+    if not (here / "cell.json").is_file():
+        old = study / f"{cell.name}-{cell.legacy_key(options)}"
+        if (old / "cell.json").is_file():
+            return old
+    return here
 
 
 def _compose(overrides: list[str]):
@@ -97,6 +105,7 @@ def run_digest(cell: Cell, options: StudyOptions) -> str:
     cfg = OmegaConf.to_container(_compose(cell.sample_overrides(options)), resolve=False)
     cfg.pop("out", None)
     cfg.pop("hydra", None)
+    cfg.pop("ckpt_path", None)  # the weights' digest below: not how the path is spelled
     blob = json.dumps({"job": _numbers_as_floats(cfg), "weights": file_digest(options.checkpoint(cell.model)),
                        "objects": cell.objects}, sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:12]
