@@ -137,7 +137,7 @@ def _coarse(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
 
 
 def _vhacd(mesh: trimesh.Trimesh) -> list[tuple[np.ndarray, np.ndarray]]:
-    from effgrasp.sim.world import import_pybullet, quiet_stdout
+    from effgrasp.sim.pybullet_client import import_pybullet, quiet_stdout
 
     pybullet = import_pybullet()
     with tempfile.TemporaryDirectory() as tmp, quiet_stdout():  # V-HACD logs to stdout

@@ -30,7 +30,7 @@ import numpy as np
 
 from effgrasp.errors import ConfigError
 from effgrasp.sim.protocol import SimProtocol
-from effgrasp.sim.world import import_pybullet
+from effgrasp.sim.pybullet_client import import_pybullet
 
 __all__ = ["GraspEvaluator", "default_workers", "evaluate", "iter_rows", "write_json"]
 

@@ -72,279 +72,39 @@ form, at c_a dt = 1.7, is not).
 Per grasp the MjData is reset (`mj_resetData`: positions, velocities, warm starts,
 applied forces), so a verdict does not depend on the grasps run before it or on the
 worker. One MjModel is compiled per object (hand + that object), once per worker.
+
+Built from (all in effgrasp.sim): `mujoco_settings` (`MujocoSettings`), `mujoco_mjcf`
+(the MJCF of the hand, the object and the scene), `mujoco_scene` (one compiled model and
+its drives), `grip` (the grip's targets, shared with pybullet), `object_body`, `outcome`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
-from dataclasses import dataclass
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from effgrasp.errors import ConfigError
+from effgrasp.sim.grip import FINGER_PREFIXES  # noqa: F401 - re-exported
+from effgrasp.sim.grip import closing_targets, finger_columns, squeeze_step
+from effgrasp.sim.mujoco_mjcf import PREFIX, hand_mjcf, object_mjcf, object_parts, scene_mjcf
+from effgrasp.sim.mujoco_scene import MujocoScene, torque_limits  # noqa: F401 - torque_limits re-exported
+from effgrasp.sim.mujoco_settings import MujocoSettings
+from effgrasp.sim.object_body import ObjectBody
+from effgrasp.sim.outcome import GraspOutcome
 from effgrasp.sim.protocol import DIRECTIONS, SimProtocol
-from effgrasp.sim.world import GraspOutcome, rot6d_to_matrix_np
+from effgrasp.sim.rotation import rot6d_to_matrix_np
 
+# MujocoSettings (mujoco_settings), hand_mjcf and object_parts (mujoco_mjcf) and
+# torque_limits (mujoco_scene) live in their own modules; importable from here still.
 __all__ = ["MujocoSettings", "MujocoWorld", "hand_mjcf", "object_parts"]
-
-FINGER_PREFIXES = ("FF", "MF", "RF", "LF", "TH")
-PREFIX = "robot0:"
-
-
-@dataclass(frozen=True)
-class MujocoSettings:
-    """MuJoCo-only constants of the grasp test (the shared ones are in `SimProtocol`).
-
-    Attributes:
-        cone: friction cone, "elliptic" or "pyramidal".
-        impratio: ratio of frictional to normal constraint impedance.
-        noslip_iterations: iterations of the no-slip post-solver (0: off).
-        solver: "Newton", "CG" or "PGS".
-        iterations: main solver iterations per step (MuJoCo stops earlier at tolerance).
-        tolerance: solver tolerance.
-        integrator: "implicitfast", "implicit", "Euler" or "RK4".
-        solref: contact (timeconst s, damping ratio); MuJoCo raises timeconst to 2 dt.
-        solimp: contact impedance (dmin, dmax, width m, midpoint, power).
-        condim: contact dimensionality (3: sliding friction only, as pybullet's contacts
-            with spinning and rolling friction 0).
-        margin: contact margin, m.
-        saturation_angle: position error (rad) at which a joint's drive reaches its torque
-            limit: kp = limit / saturation_angle.
-        drive_damping: drive kv, N m s/rad, or "critical" (2 sqrt(kp armature)).
-        substeps: MuJoCo steps per protocol step (MuJoCo's timestep is dt / substeps).
-        armature: joint armature: "mjcf" (the MJCF's own) or a number, kg m^2.
-    """
-
-    cone: str = "elliptic"
-    impratio: float = 10.0
-    noslip_iterations: int = 10
-    solver: str = "Newton"
-    iterations: int = 50
-    tolerance: float = 1e-8
-    integrator: str = "implicitfast"
-    solref: tuple[float, float] = (0.0084, 1.0)
-    solimp: tuple[float, ...] = (0.99, 0.999, 0.001, 0.5, 2.0)
-    condim: int = 3
-    margin: float = 0.0
-    saturation_angle: float = 0.05
-    drive_damping: str | float = "critical"
-    substeps: int = 4
-    armature: str | float = "mjcf"
-
-    def __post_init__(self) -> None:
-        if self.cone not in ("elliptic", "pyramidal"):
-            raise ValueError(f"MujocoSettings.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
-        if self.solver not in ("Newton", "CG", "PGS"):
-            raise ValueError(f"MujocoSettings.solver must be Newton, CG or PGS, got {self.solver!r}")
-        if self.integrator not in ("implicitfast", "implicit", "Euler", "RK4"):
-            raise ValueError(f"MujocoSettings.integrator: unknown {self.integrator!r}")
-        if len(self.solref) != 2 or len(self.solimp) not in (3, 5):
-            raise ValueError("MujocoSettings.solref needs 2 numbers and solimp 3 or 5")
-        if int(self.substeps) < 1:
-            raise ValueError(f"MujocoSettings.substeps must be >= 1, got {self.substeps}")
-        if not self.saturation_angle > 0:
-            raise ValueError(f"MujocoSettings.saturation_angle must be > 0, got {self.saturation_angle}")
-        # MuJoCo takes most of these without a word and then misbehaves (a negative
-        # impratio, zero iterations: contacts that never resolve), so refuse them here.
-        for name, low, strict in (("impratio", 0.0, True), ("noslip_iterations", 0, False),
-                                  ("iterations", 1, False), ("tolerance", 0.0, False), ("margin", 0.0, False)):
-            value = getattr(self, name)
-            if not (value > low if strict else value >= low):
-                raise ConfigError(f"MujocoSettings.{name} must be {'>' if strict else '>='} {low:g}, got {value!r}")
-        if self.condim not in (1, 3, 4, 6):
-            raise ConfigError(f"MujocoSettings.condim must be 1, 3, 4 or 6 (MuJoCo's contact dimensions), "
-                              f"got {self.condim!r}")
-        for name, word in (("drive_damping", "critical"), ("armature", "mjcf")):
-            value = getattr(self, name)
-            if value != word and (isinstance(value, str) or not value >= 0):
-                raise ConfigError(f"MujocoSettings.{name} must be {word!r} or a number >= 0, got {value!r}")
-
-    def to_dict(self) -> dict:
-        """JSON-serialisable copy (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, values: dict | None) -> MujocoSettings:
-        """Inverse of `to_dict`; unknown keys raise ValueError naming them."""
-        values = dict(values or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"MujocoSettings: unknown fields {unknown}; known: {sorted(names)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-
-    def replace(self, **changes) -> MujocoSettings:
-        """A copy with some fields changed."""
-        return dataclasses.replace(self, **changes)
-
-
-def _f(values) -> str:
-    return " ".join(f"{float(x):.10g}" for x in np.ravel(values))
-
-
-def hand_mjcf(protocol: SimProtocol, settings: MujocoSettings) -> tuple[str, list[str], list[str]]:
-    """MJCF fragments of the hand: (asset lines, worldbody lines, actuator lines).
-
-    The hand's bodies, inertias, joints and limits come from the compiled gymnasium-
-    robotics model (`load_shadowhand_assets`), under a mocap body `hand_root` (the hand
-    root frame, see effgrasp.hand.assets); the collision geoms are the hulls of the
-    pybullet URDF or the MJCF's capsules (`protocol.collision`).
-    """
-    from effgrasp.hand.assets import load_shadowhand_assets
-    from effgrasp.sim.urdf import hand_urdf
-
-    assets = load_shadowhand_assets()
-    model = assets.model
-    by_name = {bg.name: bg for bg in assets.bodies}
-    urdf_dir = Path(hand_urdf("hulls").path).parent if protocol.collision == "hulls" else None
-    asset_lines: list[str] = []
-    body_lines: dict[int, list[str]] = {}
-    children: dict[int, list[int]] = {}
-    hand_ids = [b for b in range(model.nbody) if model.body(b).name in by_name]
-    armature = settings.armature
-    for b in hand_ids:
-        name = model.body(b).name
-        link = name.removeprefix(PREFIX)
-        parent = int(model.body_parentid[b])
-        if name == PREFIX + "wrist":
-            pos, parent = np.zeros(3), -1  # the root frame sits at the wrist offset
-        else:
-            pos = np.asarray(model.body_pos[b], dtype=np.float64)
-        children.setdefault(parent, []).append(b)
-        mass = max(float(model.body_mass[b]), 1e-4)
-        inertia = np.maximum(np.asarray(model.body_inertia[b], dtype=np.float64), 1e-8)
-        lines = [
-            f'<body name="{link}" pos="{_f(pos)}" quat="{_f(model.body_quat[b])}">',
-            f'<inertial pos="{_f(model.body_ipos[b])}" quat="{_f(model.body_iquat[b])}" mass="{mass:.9g}" '
-            f'diaginertia="{_f(inertia)}"/>',
-        ]
-        for j in range(model.njnt):
-            if int(model.jnt_bodyid[j]) != b:
-                continue
-            lo, hi = (float(x) for x in model.jnt_range[j])
-            arm = float(model.dof_armature[model.jnt_dofadr[j]]) if armature == "mjcf" else float(armature)
-            lines.append(
-                f'<joint name="{model.joint(j).name.removeprefix(PREFIX)}" type="hinge" axis="{_f(model.jnt_axis[j])}" '
-                f'range="{lo:.9g} {hi:.9g}" limited="true" armature="{arm:.9g}" damping="0"/>'
-            )
-        if urdf_dir is not None:
-            hull = urdf_dir / f"{link}_hull.obj"
-            if hull.is_file():
-                asset_lines.append(f'<mesh name="hull_{link}" file="{hull}"/>')
-                lines.append(f'<geom name="c_{link}" class="hand" type="mesh" mesh="hull_{link}"/>')
-        else:
-            for c in by_name[name].collision:
-                gtype = c["type"]
-                if gtype not in ("capsule", "box", "sphere"):
-                    raise ValueError(f"collision geom {c['name']} of type {gtype} is not supported")
-                size = np.asarray(c["size"], dtype=np.float64)
-                size = size[:1] if gtype == "sphere" else size[:2] if gtype == "capsule" else size[:3]
-                lines.append(
-                    f'<geom class="hand" type="{gtype}" size="{_f(size)}" pos="{_f(c["pos"])}" quat="{_f(c["quat"])}"/>'
-                )
-        body_lines[b] = lines
-
-    def emit(b: int) -> list[str]:
-        out = list(body_lines[b])
-        for child in children.get(b, []):
-            out += emit(child)
-        out.append("</body>")
-        return out
-
-    world = ['<body name="hand_root" mocap="true">']
-    for root in children.get(-1, []):
-        world += emit(root)
-    world.append("</body>")
-    actuators = [
-        f'<position name="a_{n}" joint="{n}" kp="0" kv="0" forcerange="-1 1" forcelimited="true"/>'
-        for n in assets.joint_names
-    ]
-    return "\n".join(asset_lines), world, actuators
-
-
-def object_parts(mesh) -> list[np.ndarray]:
-    """The vertices of each convex part of `mesh`: the parts of the OBJ pybullet loads
-    (`effgrasp.sim.decomposition.convex_parts_file`), one array per part, one MuJoCo mesh
-    geom each (`decomposition.read_parts_file` says why the file is not read by trimesh)."""
-    from effgrasp.sim.decomposition import convex_parts_file, read_parts_file
-
-    path, _ = convex_parts_file(mesh)
-    return read_parts_file(path)
-
-
-def _object_mjcf(parts: list, center: np.ndarray, mass: float, inertia: np.ndarray) -> tuple[str, list[str]]:
-    assets, body = [], [
-        f'<body name="object" pos="{_f(center)}">',
-        '<freejoint name="object_free"/>',
-        f'<inertial pos="0 0 0" mass="{mass:.9g}" diaginertia="{_f(inertia)}"/>',
-    ]
-    for i, part in enumerate(parts):
-        verts = np.asarray(part, dtype=np.float64) - center
-        assets.append(f'<mesh name="object_part{i}" vertex="{_f(verts)}"/>')
-        body.append(f'<geom name="object_part{i}" class="object" type="mesh" mesh="object_part{i}"/>')
-    body.append("</body>")
-    return "\n".join(assets), body
-
-
-def torque_limits(protocol: SimProtocol) -> np.ndarray:
-    """(24,) the torque cap of each joint, N m, as the pybullet grip applies it."""
-    if hasattr(protocol, "torque_limits"):
-        return np.asarray(protocol.torque_limits(), dtype=np.float64)
-    return np.full(24, float(protocol.joint_max_force))  # a protocol without the bounded grip
-
-
-class _ObjectModel:
-    """One compiled MjModel (hand + one object) and its MjData."""
-
-    def __init__(self, xml: str, mass: float, inertia: np.ndarray, center: np.ndarray, radius: float,
-                 protocol: SimProtocol, settings: MujocoSettings, joint_names: tuple[str, ...],
-                 link_names: tuple[str, ...]) -> None:
-        import mujoco
-
-        self.model = mujoco.MjModel.from_xml_string(xml)
-        m = self.model
-        self.data = mujoco.MjData(m)
-        self.mass, self.center, self.radius = mass, center, radius
-        self.obj_body = m.body("object").id
-        jnt = m.joint("object_free").id
-        self.obj_qpos = int(m.jnt_qposadr[jnt])
-        self.obj_dof = int(m.jnt_dofadr[jnt])
-        self.inertia = inertia
-        self.hand_qpos = np.array([m.jnt_qposadr[m.joint(n).id] for n in joint_names])
-        self.hand_dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in joint_names])
-        self.act = np.array([m.actuator("a_" + n).id for n in joint_names])
-        # Position drives (see the module docstring): saturate at the torque limit once
-        # `saturation_angle` short of the target, critically damped.
-        limits = torque_limits(protocol)
-        kp = limits / settings.saturation_angle
-        if settings.drive_damping == "critical":
-            kv = 2.0 * np.sqrt(kp * m.dof_armature[self.hand_dof])
-        else:
-            kv = np.full_like(kp, float(settings.drive_damping))
-        m.actuator_gainprm[self.act, 0] = kp
-        m.actuator_biasprm[self.act, 1] = -kp
-        m.actuator_biasprm[self.act, 2] = -kv
-        m.actuator_forcerange[self.act, 0] = -limits
-        m.actuator_forcerange[self.act, 1] = limits
-        self.link_bodies = np.array([m.body(n).id for n in link_names])
-        self.hand_geoms = [g for g in range(m.ngeom) if int(m.geom_bodyid[g]) != self.obj_body]
-        self.obj_geoms = [g for g in range(m.ngeom) if int(m.geom_bodyid[g]) == self.obj_body]
-        self.mocap = int(m.body_mocapid[m.body("hand_root").id])
-        # hand geom -> finger ("FF" ... "TH" from the link name; palm and wrist: none)
-        self.finger_of_geom = {}
-        for g in self.hand_geoms:
-            finger = m.body(int(m.geom_bodyid[g])).name[:2].upper()
-            if finger in FINGER_PREFIXES:
-                self.finger_of_geom[g] = finger
 
 
 _LOG = logging.getLogger("effgrasp.sim.mujoco")
 
 
-def _route_warnings(mujoco) -> None:
+def _route_warnings(mujoco: Any) -> None:
     """Send MuJoCo's warnings to the `effgrasp.sim.mujoco` logger. Its default handler
     appends them to MUJOCO_LOG.TXT in the working directory, a file in the user's project
     for a grasp the evaluator reports anyway (a bad acceleration is an errored grasp)."""
@@ -378,12 +138,11 @@ class MujocoWorld:
         self.link_names = tuple(bg.name.removeprefix(PREFIX) for bg in assets.bodies)
         limits = assets.joint_limits.astype(np.float64)
         self.lower, self.upper = limits[:, 0], limits[:, 1]
-        self._finger_cols = np.array([k for k, n in enumerate(self.joint_names) if n.startswith(FINGER_PREFIXES)])
-        self._finger_groups = [
-            np.array([k for k, n in enumerate(self.joint_names) if n.startswith(f)]) for f in FINGER_PREFIXES
-        ]
-        self._hand_assets, self._hand_body, self._actuators = hand_mjcf(self.protocol, settings)
-        self._models: dict[str, _ObjectModel] = {}
+        # state column -> finger ("FF" ... "TH"; the wrist's columns: none)
+        self._finger_of_col = finger_columns(self.joint_names)
+        self._finger_cols = np.array(list(self._finger_of_col))
+        self._hand = hand_mjcf(self.protocol, settings)  # (assets, worldbody, actuators)
+        self._models: dict[str, MujocoScene] = {}
         self.description = {
             "engine": "mujoco",
             "mujoco_version": mujoco.__version__,
@@ -392,43 +151,7 @@ class MujocoWorld:
         }
 
     # -- model --------------------------------------------------------------------
-    def _xml(self, object_assets: str, object_body: list[str]) -> str:
-        pr, s = self.protocol, self.settings
-        solimp = _f(s.solimp)
-        flags = ""
-        return "\n".join(
-            [
-                '<mujoco model="effgrasp_grasp_test">',
-                '<compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
-                f'<option timestep="{pr.dt / int(s.substeps):.12g}" gravity="{_f(pr.gravity)}" integrator="{s.integrator}" '
-                f'cone="{s.cone}" impratio="{s.impratio:.9g}" noslip_iterations="{int(s.noslip_iterations)}" '
-                f'solver="{s.solver}" iterations="{int(s.iterations)}" tolerance="{s.tolerance:.3g}">{flags}</option>',
-                "<default>",
-                # Hand: contype 1 / conaffinity 2, object: 2 / 1, so hand-hand pairs never collide
-                # (no self-collision, as in pybullet) and every hand-object pair does.
-                f'<default class="hand"><geom contype="1" conaffinity="2" condim="{s.condim}" '
-                f'friction="{pr.friction:.9g} 0 0" solref="{_f(s.solref)}" solimp="{solimp}" margin="{s.margin:.9g}" '
-                'density="0"/></default>',
-                f'<default class="object"><geom contype="2" conaffinity="1" condim="{s.condim}" '
-                f'friction="{pr.friction:.9g} 0 0" solref="{_f(s.solref)}" solimp="{solimp}" margin="{s.margin:.9g}" '
-                'density="0"/></default>',
-                "</default>",
-                "<asset>",
-                self._hand_assets,
-                object_assets,
-                "</asset>",
-                "<worldbody>",
-                *self._hand_body,
-                *object_body,
-                "</worldbody>",
-                "<actuator>",
-                *self._actuators,
-                "</actuator>",
-                "</mujoco>",
-            ]
-        )
-
-    def register_object(self, key: str, mesh) -> None:
+    def register_object(self, key: str, mesh: Any) -> None:
         """Compile (once) the model of the hand with object `mesh`, remembered by `key`.
 
         Args:
@@ -440,18 +163,14 @@ class MujocoWorld:
         if self.protocol.self_collision:
             raise ValueError("the MuJoCo engine does not model hand self-collision (SimProtocol.self_collision)")
         parts = object_parts(mesh)
-        center = np.asarray(mesh.center_mass, dtype=np.float64)
-        mass = self.protocol.object_density * float(mesh.volume)
-        inertia = np.maximum(
-            self.protocol.object_density * np.diag(np.asarray(mesh.moment_inertia, dtype=np.float64)), 1e-12
-        )
-        radius = float(np.linalg.norm(np.asarray(mesh.vertices) - center, axis=1).max())
-        assets, body = _object_mjcf(parts, center, mass, inertia)
-        self._models[key] = _ObjectModel(self._xml(assets, body), mass, inertia, center, radius, self.protocol,
-                                         self.settings, self.joint_names, self.link_names)
+        body = ObjectBody.from_mesh(mesh, self.protocol.object_density)
+        assets, lines = object_mjcf(parts, body)
+        xml = scene_mjcf(self.protocol, self.settings, self._hand, assets, lines)
+        self._models[key] = MujocoScene(xml, body, self.protocol, self.settings, self.joint_names, self.link_names)
 
     # -- one grasp --------------------------------------------------------------------
-    def _reset(self, om: _ObjectModel, t: np.ndarray, rot: np.ndarray, q: np.ndarray) -> None:
+    def _reset(self, om: MujocoScene, t: np.ndarray, rot: np.ndarray, q: np.ndarray) -> None:
+        """Reset `om`'s MjData, the hand root at (t, rot), the joints and their targets at q."""
         mj, m, d = self.mj, om.model, om.data
         mj.mj_resetData(m, d)
         quat = np.empty(4)
@@ -464,7 +183,7 @@ class MujocoWorld:
         d.ctrl[om.act] = q
         mj.mj_forward(m, d)
 
-    def link_frames_of(self, om: _ObjectModel) -> np.ndarray:
+    def link_frames_of(self, om: MujocoScene) -> np.ndarray:
         """(L, 4, 4) world frames of the hand links, `link_names` order."""
         d = om.data
         frames = np.tile(np.eye(4), (len(om.link_bodies), 1, 1))
@@ -472,7 +191,7 @@ class MujocoWorld:
         frames[:, :3, 3] = d.xpos[om.link_bodies]
         return frames
 
-    def _squeeze_targets(self, om: _ObjectModel, q: np.ndarray) -> np.ndarray:
+    def _squeeze_targets(self, om: MujocoScene, q: np.ndarray) -> np.ndarray:
         """Joint targets pushing the near-contact hand points `squeeze_depth` inward.
 
         pybullet's construction (`SimWorld._squeeze_targets`) with MuJoCo's distance
@@ -506,16 +225,9 @@ class MujocoWorld:
                 if np.any(row):
                     rows.append(row)
                     pushes.append(inward * pr.squeeze_depth)
-        if not rows:
-            return q.copy()
-        jac = np.concatenate(rows)
-        push = np.concatenate(pushes)
-        damping = 1e-4
-        dq = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(len(push)), push)
-        dq = np.clip(dq, -pr.squeeze_max_angle, pr.squeeze_max_angle)
-        return np.clip(q + dq, self.lower, self.upper)
+        return squeeze_step(q, rows, pushes, pr, self.lower, self.upper)
 
-    def _grip_targets(self, om: _ObjectModel, q: np.ndarray) -> np.ndarray:
+    def _grip_targets(self, om: MujocoScene, q: np.ndarray) -> np.ndarray:
         """The bounded grip's targets, as pybullet's (`SimWorld._grip_targets`): every
         finger with a point within `squeeze_distance` of the object closes by
         `grip_angle` along `grip_closing`; the other joints hold q."""
@@ -533,14 +245,9 @@ class MujocoWorld:
             if any(mj.mj_geomDistance(m, d, g, h, pr.squeeze_distance, fromto) < pr.squeeze_distance
                    for h in om.obj_geoms):
                 fingers.add(finger)
-        closing = np.asarray(pr.grip_closing, dtype=np.float64)
-        dq = np.zeros_like(q)
-        for finger, cols in zip(FINGER_PREFIXES, self._finger_groups):
-            if finger in fingers:
-                dq[cols] = pr.grip_angle * closing[cols]
-        return np.clip(q + dq, self.lower, self.upper)
+        return closing_targets(q, fingers, self._finger_of_col, pr, self.lower, self.upper)
 
-    def _steps(self, om: _ObjectModel, n: int, force: np.ndarray | None, ramp: tuple | None = None) -> None:
+    def _steps(self, om: MujocoScene, n: int, force: np.ndarray | None, ramp: tuple | None = None) -> None:
         """n protocol steps with the constant external force (world frame, at the CoM).
 
         Before each step the object's per-dof damping is set to Bullet's law at the
@@ -569,12 +276,14 @@ class MujocoWorld:
         if ramp is not None:
             ctrl[om.act] = ramp[1]
 
-    def _com(self, om: _ObjectModel) -> tuple[np.ndarray, float]:
+    def _com(self, om: MujocoScene) -> tuple[np.ndarray, float]:
+        """The object's CoM position (3,) and speed, m and m/s."""
         d = om.data
         a = om.obj_dof
         return d.qpos[om.obj_qpos : om.obj_qpos + 3].copy(), float(np.linalg.norm(d.qvel[a : a + 3]))
 
-    def _check(self, om: _ObjectModel, pos: np.ndarray, speed: float) -> str | None:
+    def _check(self, om: MujocoScene, pos: np.ndarray, speed: float) -> str | None:
+        """Why the simulation failed (a bad acceleration, a non-finite pose, an explosion), or None."""
         d = om.data
         if d.warning[self.mj.mjtWarning.mjWARN_BADQACC].number > 0:
             return "MuJoCo reported a bad acceleration (simulation unstable)"
@@ -633,14 +342,16 @@ class MujocoWorld:
             passed[n] = disp[n] < pr.max_displacement
         return GraspOutcome(disp, passed, settle, frames, None)
 
-    def _save(self, om: _ObjectModel) -> np.ndarray:
+    def _save(self, om: MujocoScene) -> np.ndarray:
+        """`om`'s integration state (to restore before each direction)."""
         mj = self.mj
         spec = mj.mjtState.mjSTATE_INTEGRATION
         out = np.empty(mj.mj_stateSize(om.model, spec))
         mj.mj_getState(om.model, om.data, out, spec)
         return out
 
-    def _restore(self, om: _ObjectModel, saved: np.ndarray) -> None:
+    def _restore(self, om: MujocoScene, saved: np.ndarray) -> None:
+        """Restore a `_save`d state."""
         mj = self.mj
         mj.mj_setState(om.model, om.data, saved, mj.mjtState.mjSTATE_INTEGRATION)
         mj.mj_forward(om.model, om.data)
