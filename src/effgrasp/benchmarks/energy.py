@@ -23,7 +23,7 @@ import time
 import torch
 from scipy.spatial import cKDTree
 
-from ..energy import PhysicsEnergy, kernels, original_kernel
+from ..energy import PhysicsEnergy, kernels, nearest_index, original_kernel
 from ..hand import ShadowHand, random_rotation_matrix
 from ..objects.shapes import make_object
 
@@ -82,9 +82,9 @@ def run(n_grasps: int = 16, n_proposals: int = 64, n_surface_points: int = 2048,
     if kernels.available() and device == "cpu":
         # Built once per object cloud and cached, as the SDF grid is: timed here, outside the calls.
         cloud, normals = obj.points.double().numpy(), obj.normals.double().numpy()
-        original_kernel._build(cloud, normals)  # loads the compiled code
+        nearest_index.build_cloud_index(cloud, normals)  # loads the compiled code
         start = time.perf_counter()
-        original_kernel._build(cloud, normals)
+        nearest_index.build_cloud_index(cloud, normals)
         out["original_index_build_ms"] = 1e3 * (time.perf_counter() - start)
     # eff: what guidance calls (no autograd: the fused kernel on CPUs); eff_torch: the
     # culled torch path that autograd callers take, for comparison. original: DGA's forms

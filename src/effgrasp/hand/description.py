@@ -186,6 +186,18 @@ def from_gymnasium_mjcf() -> HandDescription:
     )
 
 
+_GYM_DESCRIPTION: HandDescription | None = None
+
+
+def _cached_gymnasium_description() -> HandDescription:
+    # Building the description compiles the MJCF and converts meshes (~0.3 s); hands
+    # are created often (tests, workers), the description never changes in a process.
+    global _GYM_DESCRIPTION
+    if _GYM_DESCRIPTION is None:
+        _GYM_DESCRIPTION = from_gymnasium_mjcf()
+    return _GYM_DESCRIPTION
+
+
 def from_urdf(path: str | Path, name: str | None = None, mesh_scale: float | None = None,
               tip_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> HandDescription:
     """A hand from a URDF file (e.g. DGA's `sr_grasp_description` ShadowHand).

@@ -122,7 +122,7 @@ def assemble(out: Path, config: BuildConfig, build_seconds: float = 0.0, command
     kept = {name: len(chosen[name]) for name in shards}
     splits = {s: [n for n, r in recipes.items() if r["split"] == s and n in stats] for s in ("train", "val", "test")}
     all_states = torch.stack(states) if states else torch.zeros(0, 33)
-    from ..hand.model import _cached_gymnasium_description
+    from ..hand.description import _cached_gymnasium_description
 
     hand = _cached_gymnasium_description().record()
     write_dga_grasps(out / GRASP_FILE, all_states, names, 1.0,
