@@ -160,8 +160,11 @@ def test_normalisation_round_trip_and_bounds(hand: ShadowHand) -> None:
     t = torch.tensor([[0.1, -0.2, 0.0]])
     state = torch.cat([t, hand2.rest_state(1)[:, 3:]], dim=-1)
     assert torch.allclose(hand2.normalize(state)[0, :3], torch.tensor([1.0, -1.0, 0.0]), atol=1e-6)
+    before = hand2.lower.clone(), hand2.upper.clone()
     with pytest.raises(ValueError, match="lower >= upper"):
         hand2.set_bounds((0.1, 0.1))
+    # a refused call leaves the bounds in use as they were (it had overwritten them)
+    assert torch.equal(hand2.lower, before[0]) and torch.equal(hand2.upper, before[1])
 
 
 def test_description_and_joint_layout(hand: ShadowHand) -> None:

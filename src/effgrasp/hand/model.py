@@ -173,10 +173,12 @@ class HandModel:
             joint_bounds: (J, 2) array-like [lower, upper] per joint. None: joint limits.
 
         Raises:
-            ValueError: if a bound has the wrong shape or lower >= upper somewhere.
+            ValueError: if a bound has the wrong shape or lower >= upper somewhere; the
+                bounds in use are then left as they were.
         """
-        self.lower, self.upper = state_bounds(self.joint_limits, translation_bounds, joint_bounds)
-        check_bounds(self.lower, self.upper)
+        lower, upper = state_bounds(self.joint_limits, translation_bounds, joint_bounds)
+        check_bounds(lower, upper)
+        self.lower, self.upper = lower, upper
 
     def normalize(self, h: torch.Tensor) -> torch.Tensor:
         """Map states to the network's space: t and q linearly to [-1, 1], r unchanged.
