@@ -187,7 +187,12 @@ def test_hand_record_labels_dga_states_posed_on_the_simulated_hand() -> None:
 
 
 def test_the_simulated_hand_is_the_default_hands_name() -> None:
+    from effgrasp.hand import ShadowHand
     from effgrasp.io.grasps import GYMNASIUM_HAND, default_hand
     from effgrasp.sim.evaluate import SIMULATED_HAND
+    from effgrasp.sim.urdf import hand_urdf
 
     assert default_hand()["name"] == GYMNASIUM_HAND == SIMULATED_HAND
+    # the records every tool writes: the kinematics' and the simulated URDF's
+    assert ShadowHand(n_surface_points=256).record()["name"] == GYMNASIUM_HAND
+    assert hand_urdf().description["name"] == GYMNASIUM_HAND

@@ -17,6 +17,8 @@ import numpy as np
 import torch
 import trimesh
 
+from effgrasp.hand_names import GYMNASIUM_HAND
+
 __all__ = ["HandDescription", "KeypointSpec", "from_gymnasium_mjcf", "from_urdf"]
 
 
@@ -174,7 +176,7 @@ def from_gymnasium_mjcf() -> HandDescription:
         parts = [trimesh.Trimesh(v, f, process=False) for v, f in body.visual]
         link_meshes[body.name[len(PREFIX):]] = trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0]
     return HandDescription(
-        name="shadowhand_gymnasium_robotics",
+        name=GYMNASIUM_HAND,
         source=assets.mjcf_path,
         chain=chain,
         joint_names=assets.joint_names,

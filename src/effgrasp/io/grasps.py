@@ -28,6 +28,7 @@ import torch
 
 from effgrasp.atomic import atomic_write_bytes
 from effgrasp.errors import MeshError
+from effgrasp.hand_names import DGA_HAND, GYMNASIUM_HAND, HAND_CONVENTIONS
 
 __all__ = [
     "FORMAT",
@@ -44,10 +45,6 @@ FORMAT = "effgrasp.grasps/1"
 STATE_DIM = 33
 
 
-#: The name of the default (gymnasium-robotics) hand's record: the hand the simulators run.
-GYMNASIUM_HAND = "shadowhand_gymnasium_robotics"
-
-
 def default_hand() -> dict:
     """Description of the default hand (gymnasium-robotics ShadowHand)."""
     try:
@@ -57,10 +54,6 @@ def default_hand() -> dict:
     except FileNotFoundError:
         mjcf = None
     return {"name": GYMNASIUM_HAND, "mjcf": mjcf}
-
-
-#: Hand conventions of states (`data_modules`' `hand_convention`).
-HAND_CONVENTIONS = ("dga_urdf", "gymnasium_mjcf")
 
 
 def hand_record(hand: Any | None, convention: str | None) -> dict:
@@ -78,7 +71,7 @@ def hand_record(hand: Any | None, convention: str | None) -> dict:
     """
     record = dict(hand.record()) if hand is not None else default_hand()
     if convention == "dga_urdf" and record.get("name") == GYMNASIUM_HAND:
-        return {"name": "shadowhand_dga_urdf", "convention": "dga_urdf",
+        return {"name": DGA_HAND, "convention": "dga_urdf",
                 "note": "states pose DGA's ShadowHand URDF (sr_grasp_description), not the simulated MJCF hand"}
     return record
 

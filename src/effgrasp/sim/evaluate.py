@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from effgrasp.errors import ConfigError
+from effgrasp.hand_names import GYMNASIUM_HAND
 from effgrasp.sim.protocol import SimProtocol
 from effgrasp.sim.pybullet_client import import_pybullet
 
@@ -379,8 +380,8 @@ def evaluate(
     return metrics
 
 
-# = effgrasp.io.grasps.GYMNASIUM_HAND, written out: this module imports no torch at start-up
-SIMULATED_HAND = "shadowhand_gymnasium_robotics"
+#: The one hand the evaluators simulate (`effgrasp.hand_names`, torch-free like this module).
+SIMULATED_HAND = GYMNASIUM_HAND
 
 
 def _check_hand(hand: dict, source: str) -> None:

@@ -30,6 +30,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from effgrasp.hand_names import GYMNASIUM_HAND
+
 __all__ = ["COLLISION_MODELS", "ROOT_LINK", "HandURDF", "cache_dir", "hand_urdf"]
 
 #: Bump when the generated files change, so stale caches are not reused.
@@ -271,7 +273,7 @@ def hand_urdf(collision: str = "hulls", cache: Path | None = None) -> HandURDF:
                 shutil.rmtree(tmp, ignore_errors=True)
     link_names = tuple(bg.name.removeprefix("robot0:") for bg in assets.bodies)
     description = {
-        "name": "shadowhand_gymnasium_robotics",
+        "name": GYMNASIUM_HAND,
         "mjcf": str(assets.mjcf_path),
         "urdf": str(urdf_path),
         "collision": collision,
