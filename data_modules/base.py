@@ -1,6 +1,7 @@
 """The shared grasp DataModule: DGA-layout files in, normalised (object, grasp) batches out.
 (The items and their sampler: `data_modules.dataset`; the split and mesh checks:
-`data_modules.checks`.)
+`data_modules.checks`; the split lists: `data_modules.splits`; the normalisation bounds:
+`data_modules.bounds`; the objects of a split: `data_modules.entries`.)
 
 Every dataset module subclasses `GraspDataModule` and says only what differs: file names,
 how its point clouds relate to the per-grasp scale, where its splits and meshes are.
@@ -35,7 +36,6 @@ the split and the objects its list names.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
@@ -45,66 +45,24 @@ import torch
 from torch.utils.data import DataLoader
 
 from effgrasp.errors import ConfigError, InputError
-from effgrasp.hand.normalization import (
-    DGA_JOINT_LOWER,
-    DGA_JOINT_UPPER,
-    DGA_TRANSLATION_LOWER,
-    DGA_TRANSLATION_UPPER,
-    denormalize,
-    normalize,
-)
-from effgrasp.hand.rotation import rot6d_to_matrix
+from effgrasp.hand.normalization import denormalize, normalize
 from effgrasp.io.dga import GraspRecords, read_dga_grasps, read_object_pcds, read_split_json
 from effgrasp.io.grasps import HAND_CONVENTIONS
 
+from .bounds import BOUNDS, bounds_states, normalization_bounds, resolve_bounds
 from .checks import SPLITS, check_meshes, check_splits, empty_split_error
 from .dataset import POINT_SCALES, EpochSampler, GraspDataset, collate_grasps, scale_factor
+from .entries import ObjectEntry, object_entries
+from .splits import split_indices, split_lists
 
 __all__ = ["GraspDataModule", "GraspDataset", "EpochSampler", "DatasetError", "ObjectEntry", "ROTATION_MODES",
            "BOUNDS", "HAND_CONVENTIONS", "POINT_SCALES", "scale_factor"]
 
 ROTATION_MODES = ("state", "object")
-BOUNDS = ("hand", "dga", "data")
-
-
-def _scale_entry_name(name: str, factor: float, taken: set[str]) -> str:
-    """``{name}@{factor:g}``, or with every digit of the factor where that short name is
-    an object's own or another entry's (``obj@2`` beside an object named so); `taken`
-    gains the name.
-
-    Raises:
-        InputError: even the full name is taken.
-    """
-    for candidate in (f"{name}@{factor:g}", f"{name}@{factor!r}"):
-        if candidate not in taken:
-            taken.add(candidate)
-            return candidate
-    raise InputError(f"object {name!r} at scale {factor!r}: its entry name {name}@{factor!r} is an object's "
-                     f"name in the grasp file too; rename that object")
 
 
 class DatasetError(FileNotFoundError):
     """A dataset root or file is missing; the message says what was expected and from where."""
-
-
-@dataclass(frozen=True)
-class ObjectEntry:
-    """One object of a split, as callbacks and evaluators need it.
-
-    Attributes:
-        name: object name as in the grasp file, or ``{name}@{factor:g}`` for one of the
-            scales of an object whose grasps come at several.
-        mesh_path: its mesh (None for datasets without mesh files).
-        scale: factor that multiplies the mesh file's vertices: `scale_factor` of the
-            dataset's convention and the grasps' stored scale, i.e. the very factor
-            their point cloud gets (`object_points` takes it too).
-        recipe: for procedural objects, {"family", "seed"} (None otherwise).
-    """
-
-    name: str
-    mesh_path: str | None
-    scale: float
-    recipe: dict | None = None
 
 
 class GraspDataModule(L.LightningDataModule):
@@ -173,15 +131,7 @@ class GraspDataModule(L.LightningDataModule):
                               f"rotation={rotation!r} each grasp's cloud is rotated differently and cannot be shared")
         if rotation not in ROTATION_MODES:
             raise ConfigError(f"data.rotation must be one of {ROTATION_MODES}, got {rotation!r}")
-        # DGA's fixed bounds hold its URDF's joint ranges (the last thumb joint in [0, 1]):
-        # states of the simulated hand (THJ0 in [-1.571, 0]) take the hand's own limits.
-        bounds = bounds or ("hand" if self.hand_convention == "gymnasium_mjcf" else self.default_bounds)
-        if bounds not in BOUNDS:
-            raise ConfigError(f"data.bounds must be one of {BOUNDS}, got {bounds!r}")
-        if bounds == "dga" and self.hand_convention == "gymnasium_mjcf":
-            raise ConfigError("data.bounds=dga holds DGA's URDF joint ranges (its last thumb joint in [0, 1], the "
-                              "simulated hand's in [-1.571, 0]), and the sampler clamps into them; states of the "
-                              "simulated hand (hand_convention=gymnasium_mjcf) take data.bounds=hand or data")
+        bounds = resolve_bounds(bounds, self.default_bounds, self.hand_convention)
         if val_split not in SPLITS:
             raise ConfigError(f"data.val_split must be one of {SPLITS}, got {val_split!r}")
         if int(num_points) < 1 or int(batch_size) < 1:
@@ -298,41 +248,6 @@ class GraspDataModule(L.LightningDataModule):
     def _check_meshes(self) -> None:
         check_meshes(self)
 
-    def _bounds(self, train_states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.bounds == "hand":
-            from effgrasp.hand import ShadowHand
-
-            hand = ShadowHand(n_surface_points=256)
-            lower, upper = hand.lower.cpu(), hand.upper.cpu()
-        elif self.bounds == "dga":
-            ones = torch.ones(6)
-            t_lower, t_upper = torch.tensor(DGA_TRANSLATION_LOWER), torch.tensor(DGA_TRANSLATION_UPPER)
-            if self.rotation == "state":
-                # DGA's translation bounds are of R^T t (its object-rotated frame); the 33-D
-                # state holds t itself, which can point anywhere. The cube of the farthest
-                # corner's distance holds every rotation of DGA's box (with the box itself,
-                # in-box translations of rotated grasps normalised to -2.9 .. 6.0).
-                reach = torch.maximum(t_lower.abs(), t_upper.abs()).norm()
-                t_lower, t_upper = -reach.expand(3), reach.expand(3)
-            lower = torch.cat([t_lower, -ones, torch.tensor(DGA_JOINT_LOWER)])
-            upper = torch.cat([t_upper, ones, torch.tensor(DGA_JOINT_UPPER)])
-        else:
-            if not len(train_states):  # the data bounds come from the training grasps
-                raise empty_split_error(self, "train")
-            lo, hi = train_states.min(dim=0).values, train_states.max(dim=0).values
-            pad = 0.05 * (hi - lo).clamp_min(1e-3)
-            lower, upper = lo - pad, hi + pad
-            lower[3:9], upper[3:9] = -1.0, 1.0
-        if self.rotation == "object":
-            keep = torch.cat([torch.arange(3), torch.arange(9, lower.shape[0])])
-            lower, upper = lower[keep], upper[keep]
-        return lower.float(), upper.float()
-
-    def _object_frame_states(self, states: torch.Tensor) -> torch.Tensor:
-        """(N, 33) canonical states -> (N, 27) `[R^T t, q]` (for 'data' bounds in object mode)."""
-        rot = rot6d_to_matrix(states[:, 3:9])
-        return torch.cat([torch.einsum("nji,nj->ni", rot, states[:, :3]), states[:, 9:]], dim=1)
-
     def setup(self, stage: str | None = None) -> None:
         """Read the files once and build the split datasets."""
         if self.datasets:
@@ -346,30 +261,16 @@ class GraspDataModule(L.LightningDataModule):
         if missing_clouds:
             raise InputError(f"{pcd_path}: no point cloud for objects {missing_clouds[:5]}"
                              f"{' ...' if len(missing_clouds) > 5 else ''} used by {records.source}")
-        names = np.asarray(records.object_names)
-        keep = np.ones(len(names), dtype=bool)
-        if self.max_grasps_per_object is not None:
-            seen: dict[str, int] = {}
-            for i, n in enumerate(names):
-                seen[n] = seen.get(n, 0) + 1
-                keep[i] = seen[n] <= self.max_grasps_per_object
         self.records = records
-        self.splits = {k: v for k, v in splits.items() if k in SPLITS}
-        val_from = "val"
-        if "val" not in self.splits:
-            val_from = self.val_split if self.val_split != "val" else "test"
-            self.splits["val"] = self.splits[val_from]
-        self.val_from = val_from
-        check_splits(self, records, val_from)
+        self.splits, self.val_from = split_lists(splits, self.val_split)
+        check_splits(self, records, self.val_from)
         object_names = sorted(set(records.object_names))
         self.object_index = {n: i for i, n in enumerate(object_names)}
-        index_of = {k: np.nonzero(np.isin(names, v) & keep)[0] for k, v in self.splits.items()}
-        train_states = records.states[index_of["train"]]
-        if self.rotation == "object":
-            train_states_b = self._object_frame_states(train_states)
-            train_states = torch.cat([train_states_b[:, :3], torch.zeros(len(train_states_b), 6),
-                                      train_states_b[:, 3:]], dim=1)
-        self.lower, self.upper = self._bounds(train_states)
+        index_of = split_indices(records.object_names, self.splits, self.max_grasps_per_object)
+        train_states = bounds_states(records.states[index_of["train"]], self.rotation)
+        if self.bounds == "data" and not len(train_states):  # the data bounds come from the training grasps
+            raise empty_split_error(self, "train")
+        self.lower, self.upper = normalization_bounds(self.bounds, self.rotation, train_states)
         for split, idx in index_of.items():
             self.datasets[split] = GraspDataset(records, idx, clouds, self.point_scale, self.num_points,
                                                 train=(split == "train"), rotation=self.rotation, lower=self.lower,
@@ -422,28 +323,8 @@ class GraspDataModule(L.LightningDataModule):
         order), the index of its entry: (len(split),) int."""
         if not self.datasets:
             self.setup()
-        ds = self.datasets[split]
-        names = self.records.object_names
-        # Keyed by the factor rounded to 1e-9, so float noise in a stored scale does not
-        # split one size into two entries.
-        keys = [(names[int(gi)], round(scale_factor(self.point_scale, float(self.records.scales[int(gi)])), 9))
-                for gi in ds.indices]
-        scales: dict[str, list[float]] = {}
-        for name, factor in keys:
-            scales.setdefault(name, [])
-            if factor not in scales[name]:
-                scales[name].append(factor)
-        order = sorted(((rank, name, factor) for name, fs in scales.items() for rank, factor in enumerate(sorted(fs))))
-        out, index_of = [], {}
-        taken = set(self.records.object_names)  # an entry name never reads as another object's
-        for _, name, factor in order:
-            entry_name = name if len(scales[name]) == 1 else _scale_entry_name(name, factor, taken)
-            self._entry_objects[entry_name] = name
-            index_of[(name, factor)] = len(out)
-            mesh = self.mesh_path(name)
-            out.append(ObjectEntry(name=entry_name, mesh_path=str(mesh) if mesh is not None else None,
-                                   scale=factor, recipe=self.object_recipe(name)))
-        return out, np.asarray([index_of[k] for k in keys], dtype=np.int64)
+        return object_entries(self.records, self.datasets[split].indices, self.point_scale, self.mesh_path,
+                              self.object_recipe, self._entry_objects)
 
     def object_points(self, name: str, scale: float, n: int | None = None, seed: int = 0) -> tuple[torch.Tensor,
                                                                                                  torch.Tensor]:

@@ -527,7 +527,7 @@ def test_dga_states_are_labelled_with_their_hand_and_files_of_the_simulated_hand
 def test_scale_entry_names_never_read_as_another_object() -> None:
     """Bug: an object named `obj_d@2` beside `obj_d` at scale 2 gave two entries of one
     name, and both got one object's cloud."""
-    from data_modules.base import _scale_entry_name
+    from data_modules.entries import _scale_entry_name
 
     taken = {"obj_d", "obj_d@2"}
     assert _scale_entry_name("obj_d", 0.5, taken) == "obj_d@0.5"

@@ -38,6 +38,10 @@ open) and ``hausdorff_mm``, the larger of the two. Remeshed and united proxies a
 cached on disk under ``<cache>/proxy/``, keyed by the content hash of the scaled mesh
 and the settings, and written atomically.
 
+This module holds the ladder, its knobs and its report; the rungs' tools are in
+:mod:`effgrasp.objects.cleaning` (cleaning, solidity, union), the remesh in
+:mod:`effgrasp.objects.winding` and the cache in :mod:`effgrasp.objects.proxy_cache`.
+
 Measured on this project's 2-core CPU machine (figures and commands in
 ``docs/objects.md``): pybullet_data's ``objects/mug.obj`` (864 faces, open handle)
 remeshes at 0.95 mm in 6-10 s; a 1.3M-face sphere loads, is remeshed and gets its SDF
@@ -47,10 +51,6 @@ grid in 38 s at 1.1 GiB peak memory (``effgrasp-bench --only mesh``).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import io
-import json
-import logging
 import os
 import time
 from pathlib import Path
@@ -58,16 +58,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from effgrasp.atomic import atomic_write_bytes
-from effgrasp.errors import MeshError
-from effgrasp.objects.sdf import mesh_hash
+from effgrasp.objects.cleaning import check_not_flat, clean_mesh, is_solid, open_edges, union_parts
+from effgrasp.objects.proxy_cache import cache_key, read_cached, write_cached
+from effgrasp.objects.winding import winding_number_proxy
 
 __all__ = ["RepairSettings", "RepairResult", "clean_mesh", "repair_mesh", "surface_distances_mm"]
-
-log = logging.getLogger(__name__)
-
-# Bump when a cached proxy of the same key would come out differently.
-_PROXY_FORMAT = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,142 +136,6 @@ class RepairResult:
         return line + (" [cached]" if r.get("cached") else "")
 
 
-def _open_edges(mesh: trimesh.Trimesh) -> int:
-    return len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
-
-
-def clean_mesh(mesh: trimesh.Trimesh, name: str = "mesh") -> tuple[trimesh.Trimesh, list[str]]:
-    """Merge vertices by position and drop degenerate and duplicate faces.
-
-    Args:
-        mesh: any triangle mesh (not modified).
-        name: file or object name for error messages.
-
-    Returns:
-        The cleaned copy, and the names of the steps that changed something.
-
-    Raises:
-        MeshError: no faces, non-finite vertices, or no face with a non-zero area.
-    """
-    vertices = np.asarray(mesh.vertices)
-    if len(mesh.faces) == 0 or len(vertices) == 0:
-        raise MeshError(f"{name}: mesh has no triangles; expected a triangle mesh of a solid object")
-    bad = ~np.isfinite(vertices).all(axis=1)
-    if bad.any():
-        raise MeshError(
-            f"{name}: {int(bad.sum())} of {len(vertices)} vertices are NaN or infinite "
-            f"(first at index {int(np.flatnonzero(bad)[0])}); expected finite coordinates"
-        )
-    out = trimesh.Trimesh(vertices=vertices.copy(), faces=np.asarray(mesh.faces).copy(), process=False)
-    steps = []
-    n_vertices = len(out.vertices)
-    # merge_tex / merge_norm: ignore UV and normal attributes, so seams close.
-    out.merge_vertices(merge_tex=True, merge_norm=True)
-    if len(out.vertices) < n_vertices:
-        steps.append(f"merged {n_vertices - len(out.vertices)} duplicate vertices")
-    n_faces = len(out.faces)
-    out.update_faces(out.nondegenerate_faces())
-    out.update_faces(out.unique_faces())
-    out.remove_unreferenced_vertices()
-    if len(out.faces) < n_faces:
-        steps.append(f"dropped {n_faces - len(out.faces)} degenerate or duplicate faces")
-    if len(out.faces) == 0 or not out.area > 0:
-        raise MeshError(f"{name}: mesh has zero surface area ({n_faces} degenerate faces); expected a solid object")
-    return out, steps
-
-
-def _check_not_flat(mesh: trimesh.Trimesh, name: str) -> None:
-    centred = np.asarray(mesh.vertices) - np.asarray(mesh.vertices).mean(axis=0)
-    sv = np.linalg.svd(centred, compute_uv=False) if len(centred) >= 3 else np.zeros(3)
-    if len(sv) < 3 or not sv[2] > 1e-6 * sv[0]:
-        raise MeshError(
-            f"{name}: mesh is flat ({len(mesh.faces)} faces in one plane or line): it encloses no volume; "
-            f"expected a solid object"
-        )
-
-
-def _is_solid(mesh: trimesh.Trimesh) -> bool:
-    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
-
-
-def _union_parts(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
-    """The union of a closed mesh's bodies, or None when they do not overlap."""
-    import manifold3d as m3
-
-    bodies = mesh.split(only_watertight=False)
-    if len(bodies) < 2:
-        return None
-    solids = [
-        m3.Manifold(m3.Mesh64(vert_properties=np.asarray(b.vertices, dtype=np.float64),
-                              tri_verts=np.asarray(b.faces, dtype=np.uint64)))
-        for b in bodies
-    ]
-    if any(s.status() != m3.Error.NoError or s.is_empty() for s in solids):
-        raise ValueError("a part is not a closed 2-manifold")
-    union = m3.Manifold.batch_boolean(solids, m3.OpType.Add)
-    if union.volume() >= (1.0 - 1e-6) * sum(b.volume for b in bodies):
-        return None  # disjoint (or nested-free) parts: the mesh is fine as it is
-    out = union.to_mesh64()
-    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=True)
-
-
-def _winding_number_proxy(
-    mesh: trimesh.Trimesh, settings: RepairSettings, name: str
-) -> tuple[trimesh.Trimesh, float, bool]:
-    """Marching cubes on the 0.5 level set of the winding number; returns (proxy, spacing, decimated)."""
-    import igl
-
-    lower, upper = mesh.bounds
-    h = settings.spacing_for(upper - lower)
-    lo = lower - 2.5 * h  # >= 2 empty layers on every side, so the level set closes
-    n = (np.ceil((upper + 2.5 * h - lo) / h).astype(np.int64) + 1)
-    # Long thin triangles (revolved profiles, CAD fans) make the Barnes-Hut near field
-    # exact for most queries: splitting edges longer than 8 grid steps leaves the winding
-    # number unchanged (it is a sum over triangles) and made a 2,100-face mug 5x faster.
-    V, F = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=8 * h)
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    axes = [lo[i] + h * np.arange(n[i]) for i in range(3)]
-    winding = np.empty(int(np.prod(n)), dtype=np.float64)
-    # z-slabs of ~1M nodes bound the query memory; S[x + nx * (y + ny * z)] is igl's order.
-    slab = max(1, int(1_000_000 // (n[0] * n[1])))
-    yy, xx = np.meshgrid(axes[1], axes[0], indexing="ij")
-    for z0 in range(0, n[2], slab):
-        zs = axes[2][z0 : z0 + slab]
-        q = np.empty((len(zs), n[1], n[0], 3))
-        q[..., 0], q[..., 1], q[..., 2] = xx, yy, zs[:, None, None]
-        start = z0 * n[0] * n[1]
-        winding[start : start + q[..., 0].size] = igl.fast_winding_number(V, F, q.reshape(-1, 3))
-    if not (winding > 0.5).any():
-        raise MeshError(
-            f"{name}: mesh encloses no volume (its generalized winding number stays below 0.5 everywhere: "
-            f"an open or flat sheet); expected a solid object"
-        )
-    zz, yy3, xx3 = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
-    nodes = np.stack([xx3.ravel(), yy3.ravel(), zz.ravel()], axis=1)
-    del zz, yy3, xx3
-    verts, faces, _ = igl.marching_cubes(winding, nodes, int(n[0]), int(n[1]), int(n[2]), 0.5)
-    del nodes
-    proxy = trimesh.Trimesh(verts, faces, process=True)
-    if proxy.volume < 0:
-        proxy.invert()
-    decimated = False
-    if len(proxy.faces) > settings.target_faces:
-        U, G, _, _ = igl.decimate(np.asfortranarray(proxy.vertices), np.asfortranarray(proxy.faces, dtype=np.int32),
-                                  settings.target_faces)
-        smaller = trimesh.Trimesh(U, G, process=True)
-        if _is_solid(smaller):  # edge collapses can pinch: keep the full proxy then
-            proxy, decimated = smaller, True
-    trimesh.repair.fix_normals(proxy, multibody=True)
-    if not _is_solid(proxy):
-        raise MeshError(
-            f"{name}: its winding-number proxy is not a closed solid (volume {proxy.volume:.3g} m^3, "
-            f"{len(proxy.faces)} faces at {1000 * h:.2f} mm): the mesh encloses almost nothing at this scale; "
-            f"expected a solid object (a scene or a sheet is not one)"
-        )
-    return proxy, h, decimated
-
-
 def surface_distances_mm(
     source: trimesh.Trimesh, proxy: trimesh.Trimesh, n: int = 20_000, seed: int = 0, buried_mm: float = 0.5
 ) -> dict:
@@ -321,35 +180,6 @@ def surface_distances_mm(
     }
 
 
-def _cache_key(mesh: trimesh.Trimesh, settings: RepairSettings) -> str:
-    key = f"{mesh_hash(mesh)}|{dataclasses.astuple(settings)!r}|{_PROXY_FORMAT}"
-    return hashlib.sha256(key.encode()).hexdigest()[:32]
-
-
-def _read_cached(path: Path) -> RepairResult | None:
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path) as data:
-            if int(data["format"]) != _PROXY_FORMAT:
-                return None
-            report = json.loads(str(data["report"]))
-            mesh = trimesh.Trimesh(np.array(data["vertices"]), np.array(data["faces"]), process=False)
-    except (OSError, KeyError, ValueError, EOFError):
-        return None  # unreadable cache files are rebuilt, never an error
-    return RepairResult(mesh, {**report, "cached": True})
-
-
-def _write_cached(path: Path, result: RepairResult) -> None:
-    try:
-        buf = io.BytesIO()
-        np.savez(buf, vertices=np.asarray(result.mesh.vertices), faces=np.asarray(result.mesh.faces),
-                 report=json.dumps(result.report), format=_PROXY_FORMAT)
-        atomic_write_bytes(path, buf.getvalue())
-    except OSError as exc:  # a read-only or full cache costs time, not correctness
-        log.warning("could not cache the proxy mesh at %s: %s", path, exc)
-
-
 def repair_mesh(
     mesh: trimesh.Trimesh,
     name: str = "mesh",
@@ -380,13 +210,14 @@ def repair_mesh(
     # hit then skips the cleaning (seconds for a 1M-face scan).
     cache_file = None
     if cache_dir is not None:
-        cache_file = Path(cache_dir) / "proxy" / f"{_cache_key(mesh, settings)}.npz"
-        cached = _read_cached(cache_file)
+        cache_file = Path(cache_dir) / "proxy" / f"{cache_key(mesh, settings)}.npz"
+        cached = read_cached(cache_file)
         if cached is not None:
-            cached.report["seconds"] = time.perf_counter() - start
-            return cached
+            hit = RepairResult(*cached)
+            hit.report["seconds"] = time.perf_counter() - start
+            return hit
     cleaned, clean_steps = clean_mesh(mesh, name)
-    _check_not_flat(cleaned, name)
+    check_not_flat(cleaned, name)
     report: dict = {"status": "closed", "steps": [], "reason": None, "source_faces": source_faces,
                     "open_edges": 0, "spacing_mm": None, "hausdorff_mm": None, "original_to_proxy_mm": None,
                     "proxy_to_original_mm": None, "mean_distance_mm": None, "buried_source_fraction": None,
@@ -412,24 +243,24 @@ def repair_mesh(
             trimesh.repair.fix_normals(candidate, multibody=True)
             if not consistent:
                 steps.append("fixed the winding")
-        if _is_solid(candidate):
+        if is_solid(candidate):
             try:
-                united = _union_parts(candidate)
+                united = union_parts(candidate)
             except ValueError as exc:
                 report["reason"] = f"its parts could not be united ({exc})"
             else:
-                if united is not None and _is_solid(united):
+                if united is not None and is_solid(united):
                     candidate = united
                     steps.append("united overlapping parts")
                 proxy = candidate
                 report.update(status="merged" if steps else "closed", steps=steps)
         else:
-            report["open_edges"] = _open_edges(cleaned)
+            report["open_edges"] = open_edges(cleaned)
             report["reason"] = (
                 f"it has {report['open_edges']} open or non-manifold edges after merging vertices by position"
             )
     if proxy is None:
-        proxy, spacing, decimated = _winding_number_proxy(cleaned, settings, name)
+        proxy, spacing, decimated = winding_number_proxy(cleaned, settings, name)
         report.update(status="remeshed", steps=clean_steps + [f"winding-number remesh at {1000 * spacing:.2f} mm"],
                       spacing_mm=1000.0 * spacing)
         if decimated:
@@ -441,5 +272,5 @@ def repair_mesh(
                   seconds=time.perf_counter() - start)
     result = RepairResult(proxy, report)
     if cache_file is not None and (report["status"] == "remeshed" or "united overlapping parts" in report["steps"]):
-        _write_cached(cache_file, result)
+        write_cached(cache_file, result.mesh, result.report)
     return result
