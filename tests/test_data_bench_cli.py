@@ -50,3 +50,33 @@ def test_bench_arguments_are_checked_before_it_runs(tmp_path, args, match, capsy
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert match in err and "[effgrasp-bench] hand ..." not in err  # nothing ran
+
+
+def test_every_listed_benchmark_has_a_run() -> None:
+    """Bug: the validation set's module (no `run`) was listed, so a plain `effgrasp-bench`
+    (`make bench`) ran minutes of benchmarks and then died with an AttributeError."""
+    import importlib
+
+    from effgrasp.cli.bench import available_benchmarks
+
+    names = available_benchmarks()
+    assert "validation" not in names and {"energy", "sampler", "sim"} <= set(names)
+    for name in names:
+        assert callable(getattr(importlib.import_module(f"effgrasp.benchmarks.{name}"), "run", None)), name
+
+
+def test_a_failing_benchmark_keeps_the_others_results(tmp_path, monkeypatch, capsys) -> None:
+    import json
+
+    from effgrasp.benchmarks import hand, mesh
+
+    def broken(**_):
+        raise RuntimeError("out of memory")
+
+    monkeypatch.setattr(hand, "run", broken)
+    monkeypatch.setattr(mesh, "run", lambda cases="": {"ms": 1.0})
+    out = tmp_path / "b.json"
+    assert bench_main(["--only", "hand,mesh", "--out", str(out)]) == 1
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["results"]["hand"]["error"] == "RuntimeError: out of memory"
+    assert doc["results"]["mesh"]["ms"] == 1.0 and json.loads(out.read_text()) == doc

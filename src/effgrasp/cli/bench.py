@@ -1,7 +1,8 @@
 """`effgrasp-bench`: run the benchmarks and print one JSON document on stdout.
 
 Each benchmark is a module `effgrasp.benchmarks.<name>` with a `run(**kwargs) -> dict`.
-Progress goes to stderr so that stdout stays valid JSON.
+Progress goes to stderr so that stdout stays valid JSON. A benchmark that fails is
+recorded as `{"error": ...}` and the others still run; the exit status is then 1.
 """
 
 from __future__ import annotations
@@ -21,7 +22,10 @@ from .errors import OneLineArgumentParser, UserError, check_output, one_line
 
 __all__ = ["available_benchmarks", "main"]
 
-_HELPERS = {"timing"}
+#: Modules of effgrasp.benchmarks that are not benchmarks: the timing helpers, and the
+#: evaluator's validation set (a study of the verdicts, minutes of simulation, run as
+#: `python -m effgrasp.benchmarks.validation`), which has no `run`.
+_HELPERS = {"timing", "validation"}
 
 
 def available_benchmarks() -> list[str]:
@@ -57,19 +61,28 @@ def main(argv: list[str] | None = None) -> int:
         except UserError as exc:
             parser.error(str(exc))
 
-    results = {}
+    results, failed = {}, []
     for name in chosen:
         print(f"[effgrasp-bench] {name} ...", file=sys.stderr, flush=True)
         start = time.perf_counter()
-        module = importlib.import_module(f"{benchmarks.__name__}.{name}")
-        kwargs = {"device": args.device} if "device" in module.run.__code__.co_varnames else {}
-        results[name] = module.run(**kwargs)
+        try:
+            module = importlib.import_module(f"{benchmarks.__name__}.{name}")
+            kwargs = {"device": args.device} if "device" in module.run.__code__.co_varnames else {}
+            results[name] = module.run(**kwargs)
+        except Exception as exc:  # one benchmark's failure must not lose the others' minutes
+            results[name] = {"error": f"{type(exc).__name__}: {one_line(exc)}"}
+            failed.append(name)
+            print(f"[effgrasp-bench] {name} failed: {results[name]['error']}", file=sys.stderr, flush=True)
         results[name]["wall_s"] = time.perf_counter() - start
     doc = {"machine": machine_info(), "results": results}
     text = json.dumps(doc, indent=2)
     print(text)
     if args.out:
         atomic_write_bytes(args.out, (text + "\n").encode())
+    if failed:
+        print(f"effgrasp-bench: {len(failed)} of {len(chosen)} benchmarks failed ({', '.join(failed)}); the JSON "
+              f"holds their errors beside the others' results", file=sys.stderr)
+        return 1
     return 0
 
 
