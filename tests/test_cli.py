@@ -166,14 +166,14 @@ def test_sample_warms_the_kernel_only_for_the_guidance_that_calls_it() -> None:
     it: energy-field guidance of the fused paper energy on the CPU."""
     import functools
 
-    from effgrasp.cli.sample import _calls_kernel
+    from effgrasp.cli.sample_parts import calls_kernel
     from effgrasp.energy import PhysicsEnergy
     from effgrasp.flow import EnergyFieldGuidance, GradientGuidance
 
     eff = functools.partial(EnergyFieldGuidance)
-    assert _calls_kernel(eff, PhysicsEnergy(), "cpu")
-    assert not _calls_kernel(eff, PhysicsEnergy(), "cuda")
-    assert not _calls_kernel(eff, PhysicsEnergy(variant="original"), "cpu")
-    assert not _calls_kernel(eff, PhysicsEnergy(fused=False), "cpu")
-    assert not _calls_kernel(functools.partial(GradientGuidance), PhysicsEnergy(), "cpu")
-    assert not _calls_kernel(None, PhysicsEnergy(), "cpu")
+    assert calls_kernel(eff, PhysicsEnergy(), "cpu")
+    assert not calls_kernel(eff, PhysicsEnergy(), "cuda")
+    assert not calls_kernel(eff, PhysicsEnergy(variant="original"), "cpu")
+    assert not calls_kernel(eff, PhysicsEnergy(fused=False), "cpu")
+    assert not calls_kernel(functools.partial(GradientGuidance), PhysicsEnergy(), "cpu")
+    assert not calls_kernel(None, PhysicsEnergy(), "cpu")

@@ -22,7 +22,9 @@ import effgrasp.energy.kernels as kernels
 import effgrasp.modules as modules
 from effgrasp.cli.data import main as data_main
 from effgrasp.cli.errors import UserError
-from effgrasp.cli.sample import _calls_kernel, _objects_file, sample
+from effgrasp.cli.sample import sample
+from effgrasp.cli.sample_inputs import read_objects_file
+from effgrasp.cli.sample_parts import calls_kernel
 from effgrasp.errors import ConfigError, InputError, MeshError
 from effgrasp.io.checkpoint import load_weights, weights_mismatch
 from effgrasp.objects.loading import load_mesh
@@ -348,17 +350,17 @@ def test_objects_file_mesh_paths_are_relative_to_the_json_folder(tmp_path, monke
     objs = folder / "objs.json"
     objs.write_text(json.dumps([{"name": "cube", "mesh_path": "meshes/cube.obj", "scale": 0.5}]))
     monkeypatch.chdir(tmp_path)  # where meshes/cube.obj does not exist
-    assert _objects_file(Path("lists/objs.json")) == [
+    assert read_objects_file(Path("lists/objs.json")) == [
         {"name": "cube", "mesh_path": str((folder / "meshes" / "cube.obj").resolve()), "scale": 0.5}]
     (tmp_path / "meshes").mkdir()
     (tmp_path / "meshes" / "cube.obj").write_text(CUBE_OBJ)  # one beside the cwd is not the one meant
-    assert _objects_file(objs)[0]["mesh_path"] == str((folder / "meshes" / "cube.obj").resolve())
+    assert read_objects_file(objs)[0]["mesh_path"] == str((folder / "meshes" / "cube.obj").resolve())
     objs.write_text(json.dumps([{"name": "x", "mesh_path": "nope.obj"}]))
     with pytest.raises(UserError, match=r"entry 0 \(x\): no mesh file nope.obj \(relative paths are read from "):
-        _objects_file(objs)
+        read_objects_file(objs)
     objs.write_text(json.dumps([{"name": "x", "mesh_path": 3}]))
     with pytest.raises(InputError, match="mesh_path must be a file path"):
-        _objects_file(objs)
+        read_objects_file(objs)
 
 
 def test_a_bad_later_object_fails_before_the_first_is_sampled(tmp_path, cube, keep, monkeypatch) -> None:
@@ -384,7 +386,7 @@ def test_sample_settings_fail_before_the_warm_up_thread_starts(tmp_path, cube, n
     import hydra
 
     cfg = _cfg(tmp_path, f"object={cube}", "object_scale=-1", f"out={tmp_path / 'g.pt'}")
-    assert _calls_kernel(hydra.utils.instantiate(cfg.guidance), hydra.utils.instantiate(cfg.energy), "cpu")
+    assert calls_kernel(hydra.utils.instantiate(cfg.guidance), hydra.utils.instantiate(cfg.energy), "cpu")
     with pytest.raises(ConfigError, match="object_scale must be a finite number > 0"):
         sample(cfg)
     assert no_work["warm_up"] == 0
@@ -441,14 +443,14 @@ def test_save_grasps_writes_through_the_atomic_helper(tmp_path, monkeypatch) -> 
 
 def test_the_default_checkpoint_is_found_from_another_folder(tmp_path, monkeypatch) -> None:
     from effgrasp.cli.config import CONF_DIR
-    from effgrasp.cli.sample import _ckpt_path
+    from effgrasp.cli.sample_inputs import checkpoint_path
     from omegaconf import OmegaConf
 
     monkeypatch.chdir(tmp_path)  # no checkpoints/ here
-    found = _ckpt_path(OmegaConf.create({"ckpt_path": "checkpoints/synthetic_small.ckpt"}))
+    found = checkpoint_path(OmegaConf.create({"ckpt_path": "checkpoints/synthetic_small.ckpt"}))
     assert found == CONF_DIR.parent / "checkpoints" / "synthetic_small.ckpt"
     with pytest.raises(Exception, match="checkpoint not found: ckpt_path=checkpoints/none.ckpt"):
-        _ckpt_path(OmegaConf.create({"ckpt_path": "checkpoints/none.ckpt"}))
+        checkpoint_path(OmegaConf.create({"ckpt_path": "checkpoints/none.ckpt"}))
 
 
 def test_evaluate_is_refused_before_sampling_where_the_grasps_pose_another_hand() -> None:
@@ -458,15 +460,15 @@ def test_evaluate_is_refused_before_sampling_where_the_grasps_pose_another_hand(
 
     from omegaconf import OmegaConf
 
-    from effgrasp.cli.sample import _check_evaluable
+    from effgrasp.cli.sample_parts import check_evaluable
     from effgrasp.errors import ConfigError
 
     dga = SimpleNamespace(hand_convention="dga_urdf", data_info={"dataset": "dexgraspnet"})
     mjcf = SimpleNamespace(hand_convention="gymnasium_mjcf", data_info={"dataset": "synthetic"})
     with pytest.raises(ConfigError, match="evaluate=true: .*trained on dexgraspnet states.*drop evaluate=true"):
-        _check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": None}), "dga.ckpt", dga, None)
-    _check_evaluable(OmegaConf.create({"evaluate": False, "hand_urdf": None}), "dga.ckpt", dga, None)
-    _check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": None}), "mjcf.ckpt", mjcf, None)
+        check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": None}), "dga.ckpt", dga, None)
+    check_evaluable(OmegaConf.create({"evaluate": False, "hand_urdf": None}), "dga.ckpt", dga, None)
+    check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": None}), "mjcf.ckpt", mjcf, None)
     urdf = SimpleNamespace(record=lambda: {"name": "shadowhand"})
     with pytest.raises(ConfigError, match="hand_urdf=dga.urdf is another hand"):
-        _check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": "dga.urdf"}), "mjcf.ckpt", mjcf, urdf)
+        check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": "dga.urdf"}), "mjcf.ckpt", mjcf, urdf)

@@ -3,309 +3,32 @@
 Writes a grasp file (`out`), a JSON summary beside it (`out` with the suffix `.json`: time
 per grasp, energy terms), with `evaluate=true` the metrics (`.metrics.json`) and, with
 `rerun=FILE.rrd`, the sampling trajectories of the first object. Settings, inputs and these
-paths are checked before any work.
+paths are checked before any work: the settings and output paths by
+`effgrasp.cli.sample_settings`, the objects and the checkpoint by `effgrasp.cli.sample_inputs`,
+the guidance, energy and hand (and what the checkpoint can sample with) by
+`effgrasp.cli.sample_parts`.
 """
 
 from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import hydra
 import torch
 from omegaconf import DictConfig
 
 from ..atomic import atomic_write_bytes
-from ..errors import ConfigError, InputError
-from .config import CONF_DIR, project_fallback, register_resolvers
-from .errors import USER_ERRORS, UserError, check_output, one_line, unwrap_instantiation_error
+from .config import CONF_DIR, register_resolvers
+from .errors import USER_ERRORS, UserError, one_line, unwrap_instantiation_error
+from .sample_inputs import checkpoint_path, object_entries, object_points
+from .sample_parts import build_hand, build_section, calls_kernel, check_evaluable, check_for_kind, check_guidance
+from .sample_settings import check_settings, output_paths
 from .sweep import end_job
 
 __all__ = ["main", "sample"]
 
 register_resolvers()
-
-
-def _objects_file(path: Path) -> list[dict]:
-    """Entries of an `objects_file`: a JSON list of {"name", "mesh_path", "scale"}.
-
-    A relative `mesh_path` is read against the folder of the JSON file (not the folder the
-    command runs in), so that a list and its meshes can be moved together. Every entry is
-    checked here, before any work: a bad last entry must not cost the sampling of the others.
-
-    Raises:
-        UserError: no such file, or an entry's mesh file is missing.
-        InputError: not JSON, not a non-empty list, or an entry without a name, a mesh
-            path or a positive scale.
-    """
-    if not path.is_file():
-        raise UserError(f"objects_file={path}: no such file")
-    try:
-        entries = json.loads(path.read_bytes().decode("utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"objects_file={path}: not JSON ({one_line(exc)})") from exc
-    if not isinstance(entries, list) or not entries:
-        raise InputError(f"objects_file={path}: expected a non-empty JSON list of objects")
-    folder = path.resolve().parent
-    out = []
-    for i, e in enumerate(entries):
-        if not isinstance(e, dict) or not {"name", "mesh_path"} <= set(e):
-            raise InputError(f"objects_file={path}: entry {i} needs 'name' and 'mesh_path' (and 'scale')")
-        if not isinstance(e["mesh_path"], str) or not e["mesh_path"]:
-            raise InputError(f"objects_file={path}: entry {i} ({e['name']}): mesh_path must be a file path "
-                             f"(a string), got {e['mesh_path']!r}")
-        scale = e.get("scale", 1.0)
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < float(scale) < float("inf"):
-            raise InputError(f"objects_file={path}: entry {i} ({e['name']}): scale must be a number > 0, got {scale!r}")
-        mesh = folder / Path(e["mesh_path"]).expanduser()  # an absolute mesh_path replaces the folder
-        if not mesh.is_file():
-            raise UserError(f"objects_file={path}: entry {i} ({e['name']}): no mesh file {e['mesh_path']} "
-                            f"(relative paths are read from {folder})")
-        out.append({"name": str(e["name"]), "mesh_path": str(mesh.resolve()), "scale": float(scale)})
-    return out
-
-
-def _objects(cfg: DictConfig) -> tuple[list[dict], object]:
-    """Object entries to sample for, and the DataModule (or None)."""
-    given = [k for k in ("object", "objects_file", "data") if cfg.get(k) is not None]
-    if len(given) > 1:
-        raise UserError(f"give one of object=MESH, objects_file=LIST.json or data=DATASET, not {' and '.join(given)}")
-    if cfg.get("objects_file") is not None:
-        entries = _objects_file(Path(str(cfg.objects_file)).expanduser())
-        return entries[: cfg.max_objects] if cfg.max_objects else entries, None
-    if cfg.object is not None:
-        path = Path(str(cfg.object)).expanduser()
-        if not path.is_file():
-            raise UserError(f"object={path}: no such mesh file")
-        scale = cfg.object_scale
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < float(scale) < float("inf"):
-            raise ConfigError(f"object_scale must be a finite number > 0 (metres per mesh unit), got {scale!r}")
-        return [{"name": path.stem, "mesh_path": str(path.resolve()), "scale": float(scale)}], None
-    if cfg.get("data") is None:
-        raise UserError("nothing to sample for: give object=MESH (and object_scale=S), objects_file=LIST.json "
-                        "or data=DATASET split=test")
-    dm = hydra.utils.instantiate(cfg.data)
-    dm.check_files()
-    entries = [dict(name=o.name, mesh_path=o.mesh_path, scale=o.scale, **({"recipe": o.recipe} if o.recipe else {}))
-               for o in dm.objects(cfg.split)]
-    return entries[: cfg.max_objects] if cfg.max_objects else entries, dm
-
-
-def _object_points(cfg: DictConfig, module) -> int:
-    """Object points fed to the network: `object_points`, or null for the checkpoint's
-    training cloud size (the encoder's nominal size for checkpoints that do not say)."""
-    n = cfg.get("object_points")
-    if n is None:
-        n = module.data_info.get("num_points", module.net.config.encoder.n_points)
-    if int(n) < 1:
-        raise UserError(f"object_points must be >= 1, got {n}")
-    return int(n)
-
-
-def _count(cfg: DictConfig, key: str) -> int:
-    """`cfg[key]` as an integer >= 1, else a ConfigError naming the setting."""
-    from effgrasp.sampling import check_count
-
-    return check_count(key, cfg.get(key))
-
-
-def _optional_count(cfg: DictConfig, key: str) -> int | None:
-    """`cfg[key]` as None or an integer >= 1, else a ConfigError naming the setting."""
-    if cfg.get(key) is None:
-        return None
-    return _count(cfg, key)
-
-
-def _choice(cfg: DictConfig, key: str, choices: tuple[str, ...]) -> str:
-    """`cfg[key]`, one of `choices`, else a ConfigError naming the setting and the choices."""
-    value = cfg.get(key)
-    if value not in choices:
-        raise ConfigError(f"{key} must be one of {', '.join(choices)}, got {value!r}")
-    return str(value)
-
-
-def _check_settings(cfg: DictConfig) -> None:
-    """Check every plain setting before any work (model load, sampling, simulation).
-
-    The settings read only at the end (eval_engine, rerun_mode, ...) must fail here: found
-    after the sampling they cost its time, and the grasp file was already replaced.
-
-    Raises:
-        ConfigError: a setting out of its range, naming it and what was expected.
-        UserError: device=cuda without a CUDA device.
-    """
-    from effgrasp.objects.units import SIZE_CHECKS
-    from effgrasp.sampling import SAMPLER_METHODS
-    from effgrasp.viz.recording import MODES
-
-    for key in ("n", "nfe", "n_surface_points", "rerun_grasps"):
-        _count(cfg, key)
-    for key in ("object_points", "max_objects", "eval_workers"):
-        _optional_count(cfg, key)
-    seed = cfg.get("seed")
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ConfigError(f"seed must be an integer, got {seed!r}")
-    if cfg.get("method") is not None:  # which of them the checkpoint's kind has is checked once it is read
-        _choice(cfg, "method", tuple(m for methods in SAMPLER_METHODS.values() for m in methods))
-    _choice(cfg, "size_check", SIZE_CHECKS)
-    _choice(cfg, "rerun_mode", MODES)
-    _choice(cfg, "eval_engine", ("pybullet", "mujoco", "both"))
-    if not isinstance(cfg.get("evaluate", False), bool):
-        raise ConfigError(f"evaluate must be true or false, got {cfg.get('evaluate')!r}")
-    device = str(cfg.device)
-    if device != "cpu" and not device.startswith("cuda"):
-        raise ConfigError(f"device must be cpu or cuda (cuda:N), got {device!r}")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError("device=cuda but no CUDA device is available; use device=cpu")
-
-
-def _output_paths(cfg: DictConfig, inputs: list[str]) -> dict[str, Path | None]:
-    """The files this run writes, checked before any work.
-
-    The summary goes to `out` with its suffix replaced by `.json` and, with evaluate=true,
-    the metrics by `.metrics.json` (the names effgrasp-sample -m sweeps and the studies
-    read): an `out` ending in `.json` would have its grasps overwritten by the summary.
-
-    Args:
-        cfg: the sample config (`out`, `rerun`, `evaluate`).
-        inputs: files the run reads (checkpoint, meshes, objects file): never written.
-
-    Returns:
-        {"out", "summary", "metrics" (None without evaluate), "rerun" (None without rerun)}.
-
-    Raises:
-        UserError: a path that is a directory, under a file, an input, one of the other
-            outputs, or an `out` ending in `.json`.
-    """
-    out = Path(str(cfg.out)).expanduser()
-    if out.suffix.lower() == ".json":
-        raise UserError(f"out={out}: a grasp file must not end in .json: the summary is written to out with its "
-                        f"suffix replaced by .json ({out.with_suffix('.json').name}), which would overwrite the "
-                        f"grasps; use e.g. out={out.with_suffix('.pt')}")
-    paths: dict[str, Path | None] = {
-        "out": out, "summary": out.with_suffix(".json"),
-        "metrics": out.with_suffix(".metrics.json") if cfg.get("evaluate", False) else None,
-        "rerun": None if cfg.get("rerun") is None else Path(str(cfg.rerun)).expanduser()}
-    labels = {"out": "out=", "summary": f"out={out}: its summary ", "metrics": f"out={out}: its metrics ",
-              "rerun": "rerun="}
-    for key, path in paths.items():
-        if path is None:
-            continue
-        check_output(path, labels[key], inputs)
-    rerun = paths["rerun"]
-    if rerun is not None:
-        for key, what in (("out", "the grasp file"), ("summary", "the summary"), ("metrics", "the metrics")):
-            other = paths[key]
-            if other is not None and rerun.absolute() == other.absolute():
-                raise UserError(f"rerun={rerun}: is also {what} of out={out}; give the trajectories their own "
-                                f"file, e.g. rerun={out.with_suffix('.rrd')}")
-    return paths
-
-
-def _ckpt_path(cfg: DictConfig) -> Path:
-    """`ckpt_path`, which must be a file (checked before any work)."""
-    ckpt = project_fallback(Path(str(cfg.ckpt_path)).expanduser())  # the default, run from another folder
-    if ckpt.is_dir():
-        raise UserError(f"ckpt_path={ckpt}: is a directory; expected a checkpoint file (.ckpt)")
-    if not ckpt.is_file():
-        raise UserError(f"checkpoint not found: ckpt_path={ckpt}")
-    return ckpt
-
-
-def _hand(cfg: DictConfig):
-    """The hand of the energies, built before any work: its settings fail early."""
-    from effgrasp.hand import ShadowHand
-
-    try:
-        return ShadowHand(device=cfg.device, n_surface_points=int(cfg.n_surface_points), urdf_path=cfg.hand_urdf)
-    except FileNotFoundError as exc:
-        raise UserError(f"hand_urdf={cfg.hand_urdf}: {one_line(exc)}") from exc
-    except ValueError as exc:  # e.g. n_surface_points too few for the hand's links
-        raise ConfigError(f"hand: {one_line(exc)}") from exc
-
-
-def _build(section: str, cfg: DictConfig):
-    """`hydra.utils.instantiate(cfg[section])`; a bad setting becomes one line that starts
-    with the section (e.g. "energy: w_erf must be finite and >= 0 ..., got -1")."""
-    from hydra.errors import InstantiationException
-
-    try:
-        return hydra.utils.instantiate(cfg[section])
-    except Exception as exc:
-        inner = exc
-        while isinstance(inner, InstantiationException) and inner.__cause__ is not None:
-            inner = inner.__cause__
-        if isinstance(inner, InputError):  # a range check of the library: keep it an InputError
-            kind = ConfigError if isinstance(inner, ConfigError) else InputError
-            raise kind(f"{section}: {one_line(inner)}") from exc
-        error = unwrap_instantiation_error(exc)
-        if error is exc:
-            raise
-        raise UserError(f"{section}: {error}") from exc
-
-
-def _check_guidance(factory) -> None:
-    """Build the guidance partial once with a stand-in energy, so that its settings are
-    checked (e.g. guidance.tau=0) before a checkpoint is loaded or a grasp is sampled."""
-    if not callable(factory):
-        raise ConfigError(f"guidance must build a guidance object (a _partial_: true config), got {factory!r}")
-    try:
-        factory(lambda x: x.new_zeros(x.shape[:-1]))
-    except InputError as exc:
-        raise ConfigError(f"guidance: {one_line(exc)}") from exc
-    except TypeError as exc:  # an unknown or missing argument, e.g. +guidance.foo=1
-        raise ConfigError(f"guidance: {one_line(exc)}") from exc
-
-
-def _check_for_kind(cfg: DictConfig, ckpt: Path, guidance) -> None:
-    """Refuse what the checkpoint's model kind cannot sample with (a DDPM and the
-    energy-field guidance or method=heun), once its kind is read: reading it costs
-    ~50 ms, so this comes before the hand, the kernel warm-up and the model.
-
-    The checks are the library's (`check_ddpm_guidance`, shared with effgrasp-train and
-    `GaussianDiffusion.sample`; `sampler_method`, shared with `GraspSampler`).
-
-    Raises:
-        ConfigError: naming the checkpoint, its kind and the settings that work.
-        InputError, FileNotFoundError: not a readable effgrasp checkpoint.
-    """
-    from effgrasp.flow import check_ddpm_guidance
-    from effgrasp.modules import checkpoint_kind
-    from effgrasp.sampling import sampler_method
-
-    kind = checkpoint_kind(ckpt)
-    subject = f"ckpt_path={ckpt} (a {kind!r} model)"
-    sampler_method(kind, cfg.get("method"), subject)
-    if kind == "ddpm":
-        check_ddpm_guidance(guidance, subject)
-
-
-def _check_evaluable(cfg: DictConfig, ckpt: Path, module, hand) -> None:
-    """Refuse evaluate=true, before any sampling, where the grasp file will say its states
-    pose a hand the evaluators do not simulate (a model of DGA states, or hand_urdf=):
-    the evaluator would refuse the file after all the sampling was done."""
-    from effgrasp.io.grasps import hand_record
-    from effgrasp.sim.evaluate import SIMULATED_HAND
-
-    if not cfg.get("evaluate"):
-        return
-    name = hand_record(hand, module.hand_convention).get("name")
-    if name != SIMULATED_HAND:
-        why = (f"{ckpt} was trained on {module.data_info.get('dataset')} states, which pose DGA's ShadowHand URDF"
-               if module.hand_convention == "dga_urdf" else f"hand_urdf={cfg.get('hand_urdf')} is another hand")
-        raise ConfigError(f"evaluate=true: {why}, and the evaluators simulate {SIMULATED_HAND!r} only "
-                          f"(docs/datasets.md, 'Hand convention'); drop evaluate=true")
-
-
-def _calls_kernel(guidance, energy, device: str) -> bool:
-    """Whether sampling will call the compiled SDF kernel: energy-field guidance (the
-    gradient-free caller) of the paper energy with `fused`, on the CPU."""
-    from effgrasp.flow import EnergyFieldGuidance
-
-    func = getattr(guidance, "func", guidance)  # the config builds a functools.partial
-    return (isinstance(func, type) and issubclass(func, EnergyFieldGuidance) and device == "cpu"
-            and getattr(energy, "variant", None) == "eff" and bool(getattr(energy, "fused", False)))
 
 
 def sample(cfg: DictConfig) -> dict:
@@ -323,28 +46,28 @@ def sample(cfg: DictConfig) -> dict:
     from effgrasp.io.grasps import hand_record, load_object, save_grasps
     from effgrasp.modules import load_module
 
-    _check_settings(cfg)
+    check_settings(cfg)
     n, nfe = int(cfg.n), int(cfg.nfe)
     try:
-        entries, dm = _objects(cfg)
+        entries, dm = object_entries(cfg)
     except USER_ERRORS:
         raise
     except Exception as exc:  # data=...: Hydra wraps what the DataModule raised
         raise unwrap_instantiation_error(exc) from exc
-    ckpt = _ckpt_path(cfg)
+    ckpt = checkpoint_path(cfg)
     inputs = [str(ckpt), *(e["mesh_path"] for e in entries if e.get("mesh_path")),
               *([str(cfg.objects_file)] if cfg.get("objects_file") is not None else [])]
-    paths = _output_paths(cfg, inputs)
+    paths = output_paths(cfg, inputs)
     out = paths["out"]
-    guidance = _build("guidance", cfg) if cfg.get("guidance") is not None else None
-    energy = _build("energy", cfg)
+    guidance = build_section("guidance", cfg) if cfg.get("guidance") is not None else None
+    energy = build_section("energy", cfg)
     if guidance is not None:
-        _check_guidance(guidance)
-    _check_for_kind(cfg, ckpt, guidance)
-    hand = _hand(cfg)
+        check_guidance(guidance)
+    check_for_kind(cfg, ckpt, guidance)
+    hand = build_hand(cfg)
     size_check = str(cfg.get("size_check", "warn"))
     warm = None
-    if _calls_kernel(guidance, energy, str(cfg.device)):
+    if calls_kernel(guidance, energy, str(cfg.device)):
         from effgrasp.energy import kernels
 
         # Overlaps the kernel's one-off load (~0.3-0.5 s) with the checkpoint's and the
@@ -360,7 +83,7 @@ def sample(cfg: DictConfig) -> dict:
         # Built here, before the meshes: it checks nfe against the model (a DDPM samples at
         # most its num_steps respaced steps).
         sampler = module.sampler(nfe=nfe, method=cfg.method)
-        _check_evaluable(cfg, ckpt, module, hand)
+        check_evaluable(cfg, ckpt, module, hand)
         # The user's meshes (object=, objects_file=) are all loaded and repaired before the
         # first sampling (after the checkpoint, which takes a second where a repair can
         # take ten), so that a bad one fails before the others' work. A dataset's objects
@@ -376,7 +99,7 @@ def sample(cfg: DictConfig) -> dict:
         if warm is not None:
             warm.join()
         raise
-    n_points = _object_points(cfg, module)
+    n_points = object_points(cfg, module)
     states, index, seconds, terms = [], [], 0.0, {"total": [], "erf": [], "spf": [], "srf": []}
     first_traj = None
     from tqdm.auto import tqdm
@@ -447,6 +170,7 @@ def sample(cfg: DictConfig) -> dict:
 
 
 def _print(summary: dict) -> None:
+    """Print the run's summary (`sample`'s return value) as a short table."""
     g = "none" if summary["guidance"] is None else summary["guidance"]["target"]
     print(f"\n== effgrasp-sample: {summary['n']} grasps for {summary['objects']} object(s), {summary['kind']} "
           f"{summary['method']} x {summary['nfe']} steps, "
@@ -471,6 +195,7 @@ def _print(summary: dict) -> None:
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="sample")
 def _hydra_main(cfg: DictConfig) -> None:
+    """The Hydra job: `sample(cfg)`; a user error ends it as one line (`end_job`: exit 2, a sweep goes on)."""
     try:
         sample(cfg)
     except USER_ERRORS as exc:  # bad settings or input, wherever found: one line, exit 2 (a sweep goes on)

@@ -1,11 +1,13 @@
 """`evaluate`: a grasp file in, Suc.6 / Suc.1 / Pen / Div out, over worker processes.
 
 Each worker process holds its own pybullet client with the hand loaded once, and keeps
-every object it has seen (ObjectModel + collision shape). Grasps are grouped by object
+every object it has seen (`effgrasp.sim.grasp_worker`). Grasps are grouped by object
 and cut into chunks; a grasp's result does not depend on which worker ran it or what it
 ran before (the object body is created afresh per grasp and the hand fully reset), so
 the output is identical for any number of workers. A grasp that throws or blows up is
-a failure with an `error` string, never a crash of the run.
+a failure with an `error` string, never a crash of the run. The metrics are computed by
+`effgrasp.sim.metrics`; the per-grasp list, the table and the JSON file come from
+`effgrasp.sim.report`.
 
 `engine` picks the physics engine: "pybullet" (default), "mujoco" (the second,
 independent engine, `effgrasp.sim.mujoco_world`) or "both" (each worker runs every grasp
@@ -13,6 +15,8 @@ in both; see `effgrasp.sim.engines`). With "both" the top-level `suc6`, `suc1`, 
 `valid` and each per-grasp result's usual keys are **pybullet's** (the engine of every
 earlier table); MuJoCo's sit beside them (`suc6_mujoco`, ..., per-grasp
 `engines["mujoco"]`), with `agreement` on Suc.6. Pen does not depend on the engine.
+
+This module imports no torch at import time (the workers import it when they start).
 """
 
 from __future__ import annotations
@@ -21,25 +25,18 @@ import math
 import multiprocessing as mp
 import os
 import time
-import traceback
-from collections.abc import Iterable
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from effgrasp.errors import ConfigError
 from effgrasp.hand_names import GYMNASIUM_HAND
+from effgrasp.sim.grasp_worker import GraspEvaluator, init_local_worker, init_worker, run_chunk
 from effgrasp.sim.protocol import SimProtocol
-from effgrasp.sim.pybullet_client import import_pybullet
+from effgrasp.sim.report import iter_rows, per_grasp_rows, write_json
 
+# GraspEvaluator, iter_rows and write_json live in grasp_worker and report; they are
+# re-exported here, where callers have imported them from.
 __all__ = ["GraspEvaluator", "default_workers", "evaluate", "iter_rows", "write_json"]
-
-_WORKER: GraspEvaluator | None = None
-
-# What the metrics JSON says, per object, about how its mesh was made watertight.
-_REPAIR_KEYS = ("status", "steps", "reason", "source_faces", "faces", "spacing_mm", "hausdorff_mm",
-                "exposed_original_to_proxy_mm", "buried_source_fraction", "extent_m", "size_warning")
 
 
 def default_workers() -> int:
@@ -50,160 +47,20 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-class GraspEvaluator:
-    """The per-process evaluator: one SimWorld, the hand geometry, cached objects.
-
-    Args:
-        protocol: simulation constants.
-        seed: seed of the hand and object surface sampling (Pen).
-        size_check: "warn", "error" (an implausibly sized object fails its grasps) or "off".
-    """
-
-    def __init__(self, protocol: SimProtocol, seed: int = 0, size_check: str = "warn",
-                 engine: str = "pybullet", engine_settings: dict | None = None) -> None:
-        import torch
-
-        from effgrasp.sim.engines import engine_names, make_world
-        from effgrasp.sim.penetration import HandGeometry
-
-        torch.set_num_threads(
-            1
-        )  # workers are the parallelism; torch threads would fight them
-        self.protocol = protocol
-        self.seed = int(seed)
-        self.size_check = size_check
-        self.engine, self.engine_settings = engine, dict(engine_settings or {})
-        self.engines = engine_names(engine)
-        import_pybullet()  # silently, now: MuJoCo's objects may go through pybullet too (V-HACD)
-        self.worlds = {name: make_world(name, protocol, self.engine_settings) for name in self.engines}
-        self.world = self.worlds[self.engines[0]]  # the primary engine
-        self.geometry = HandGeometry(
-            self.world.link_names, protocol.collision, protocol.n_hand_points, seed
-        )
-        self._objects: dict[str, Any] = {}
-        # Objects that failed to load: key -> (message, traceback). Loading is
-        # deterministic, so a missing or broken mesh is tried once, not once per grasp.
-        self._failed_objects: dict[str, tuple[str, str]] = {}
-
-    def _object(self, entry: dict):
-        from effgrasp.io.grasps import load_object
-        from effgrasp.objects import default_cache_dir
-
-        key = _object_key(entry)
-        if key not in self._objects:
-            obj = load_object(
-                entry,
-                n_points=self.protocol.n_object_points,
-                seed=self.seed,
-                cache_dir=default_cache_dir(),
-                size_check=self.size_check,
-            )
-            for world in self.worlds.values():
-                world.register_object(key, obj.mesh)
-            points = obj.points.numpy().astype(np.float64)
-            repair = {k: obj.repair.get(k) for k in _REPAIR_KEYS}
-            self._objects[key] = (key, points, obj.sdf_numpy, repair)
-        return self._objects[key]
-
-    def run(self, entry: dict, state: np.ndarray) -> dict:
-        """Test one grasp; never raises (errors go into the result's `error`)."""
-        pr = self.protocol
-        result: dict[str, Any] = {
-            "suc6": False,
-            "suc1": False,
-            "directions": {d: False for d in pr.directions},
-            "displacement_m": {d: None for d in pr.directions},
-            "settle_displacement_m": None,
-            "pen_mm": float("nan"),
-            "error": None,
-        }
-        from effgrasp.sim.engines import failed_verdict, verdict
-
-        result["engine"] = self.engine
-        failure = self._load_failure(entry)
-        if failure is not None:
-            # The object itself is bad (missing or broken mesh, implausible size under
-            # size_check="error"): every engine fails the grasp the same way, so that
-            # `engine="both"` reports exactly what each engine alone would.
-            result["error"] = result["object_error"] = failure[0]
-            result["traceback"] = failure[1]
-            result["engines"] = {name: failed_verdict(pr.directions, failure[0]) for name in self.engines}
-            for name in self.engines:
-                result[f"suc6_{name}"] = False
-            return result
-        try:
-            key, points, sdf, repair = self._object(entry)
-            result["object_repair"] = repair
-
-            outcome, verdicts = None, {}
-            for name, world in self.worlds.items():
-                try:
-                    out = world.run_grasp(state, key)
-                except Exception as exc:  # noqa: BLE001 - one engine failing on a grasp fails it there only
-                    verdicts[name] = failed_verdict(pr.directions, f"{name}: {type(exc).__name__}: {exc}")
-                    continue
-                verdicts[name] = verdict(out)
-                outcome = outcome or out
-            result["engines"] = verdicts
-            primary = verdicts[self.engines[0]]
-            for name, v in verdicts.items():
-                result[f"suc6_{name}"] = v["suc6"]
-            if outcome is None:  # every engine raised
-                result["error"] = primary["error"]
-                return result
-            pen = self.geometry.penetration(outcome.link_frames, points, sdf)
-            result["pen_mm"] = 1000.0 * pen["pen_m"]
-            result["hand_in_object_mm"] = 1000.0 * pen["hand_in_object_m"]
-            result["object_in_hand_mm"] = 1000.0 * pen["object_in_hand_m"]
-            result.update(primary)  # suc6, suc1, directions, displacements, error
-        except Exception as exc:  # noqa: BLE001 - a pybullet or Pen failure: this grasp fails, the run goes on
-            result["error"] = f"{type(exc).__name__}: {exc}"
-            result["traceback"] = traceback.format_exc(limit=3)
-            # The grasp failed as a whole (its usual keys say so): the per-engine
-            # verdicts must agree, or suc6_<engine> would disagree with suc6.
-            result["engines"] = {name: failed_verdict(pr.directions, result["error"]) for name in self.engines}
-            for name in self.engines:
-                result[f"suc6_{name}"] = False
-        return result
-
-    def _load_failure(self, entry: dict) -> tuple[str, str] | None:
-        """(message, traceback) when `entry`'s object cannot be loaded, else None (it is then cached)."""
-        key = _object_key(entry)
-        if key not in self._objects and key not in self._failed_objects:
-            try:
-                self._object(entry)
-            except Exception as exc:  # noqa: BLE001 - a bad object fails its own grasps only
-                self._failed_objects[key] = (f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=3))
-        return self._failed_objects.get(key)
-
-
-def _object_key(entry: dict) -> str:
-    """The cache key of a grasp file's object entry (its whole content)."""
-    return repr(sorted((k, repr(v)) for k, v in entry.items()))
-
-
-def _init_worker(protocol: dict, seed: int, size_check: str = "warn", engine: str = "pybullet",
-                 engine_settings: dict | None = None) -> None:
-    global _WORKER
-    _WORKER = GraspEvaluator(SimProtocol.from_dict(protocol), seed, size_check, engine, engine_settings)
-
-
-def _run_chunk(task: tuple[dict, list[int], np.ndarray]) -> list[tuple[int, dict]]:
-    entry, indices, states = task
-    out = []
-    for i, s in zip(indices, states):
-        start = time.process_time()
-        result = _WORKER.run(entry, s)
-        result["_cpu_s"] = (
-            time.process_time() - start
-        )  # summed into metrics["cpu_seconds"]
-        out.append((i, result))
-    return out
-
-
 def _chunks(
     states: np.ndarray, index: np.ndarray, objects: list[dict], chunk: int
 ) -> list[tuple]:
+    """The worker tasks: each object's grasps, in file order, cut into chunks of `chunk`.
+
+    Args:
+        states: (N, 33) states of the grasp file.
+        index: (N,) object of each grasp.
+        objects: the grasp file's object entries.
+        chunk: grasps per task, >= 1.
+
+    Returns:
+        `run_chunk` tasks: (object entry, file indices, their states).
+    """
     tasks = []
     for k in np.unique(index):  # grouped by object: a worker reuses the object it built
         sel = np.flatnonzero(index == k)
@@ -318,19 +175,10 @@ def evaluate(
     bar = tqdm(total=n, desc="simulating grasps", unit="grasp", disable=not progress)
     try:
         if workers == 1:
-            # Reuse this process's evaluator across calls with the same settings: callers
-            # such as the dataset builder evaluate many small files in a row.
-            if (
-                _WORKER is None
-                or _WORKER.protocol != protocol
-                or _WORKER.seed != int(seed)
-                or _WORKER.size_check != size_check
-                or _WORKER.engine != engine
-                or _WORKER.engine_settings != engine_settings
-            ):
-                _init_worker(protocol.to_dict(), seed, size_check, engine, engine_settings)
+            # This process's evaluator, reused from the last call when its settings match.
+            init_local_worker(protocol, seed, size_check, engine, engine_settings)
             for task in tasks:
-                for i, r in _run_chunk(task):
+                for i, r in run_chunk(task):
                     results[i] = r
                 bar.update(len(task[1]))
         else:
@@ -338,10 +186,10 @@ def evaluate(
                 "spawn"
             )  # fork after torch/OpenMP threads can deadlock
             with ctx.Pool(
-                workers, initializer=_init_worker,
+                workers, initializer=init_worker,
                 initargs=(protocol.to_dict(), seed, size_check, engine, engine_settings),
             ) as pool:
-                for chunk_results in pool.imap_unordered(_run_chunk, tasks):
+                for chunk_results in pool.imap_unordered(run_chunk, tasks):
                     for i, r in chunk_results:
                         results[i] = r
                     bar.update(len(chunk_results))
@@ -372,11 +220,7 @@ def evaluate(
         }
     )
     if per_grasp:
-        metrics["per_grasp"] = [
-            {"index": i, "object": objects[int(index[i])]["name"],
-             **_clean({k: v for k, v in r.items() if k != "object_repair"})}
-            for i, r in enumerate(rows)
-        ]
+        metrics["per_grasp"] = per_grasp_rows(rows, index, objects)
     return metrics
 
 
@@ -403,49 +247,3 @@ def _check_hand(hand: dict, source: str) -> None:
             raise ValueError(
                 f"{source}: field 'hand.joint_names' {list(joints)} differs from the simulated hand's {expected}"
             )
-
-
-def _clean(result: dict) -> dict:
-    """JSON-safe copy of a per-grasp result (NaN -> None)."""
-    out = {}
-    for k, v in result.items():
-        if isinstance(v, float) and not math.isfinite(v):
-            v = None
-        out[k] = v
-    return out
-
-
-def _mm(value: float | None) -> str:
-    return f"{value:>8.2f}" if value is not None else f"{'-':>8}"
-
-
-def _div(row: dict) -> str:
-    # Div needs two Suc.6 grasps of one object; with none such the JSON's 0.0 is not a
-    # measured spread, so the table shows "-" as it does for an unknown Pen.
-    return f"{row['div']:>8.3f}" if row.get("div_objects", 1) else f"{'-':>8}"
-
-
-def iter_rows(metrics: dict) -> Iterable[str]:
-    """Lines of the human-readable summary table printed by `effgrasp-eval`."""
-    yield f"{'object':<28} {'n':>6} {'Suc.6 %':>8} {'Suc.1 %':>8} {'Pen mm':>8} {'Div rad':>8} {'errors':>6}"
-    for row in metrics["objects"]:
-        yield (
-            f"{row['name'][:28]:<28} {row['n']:>6d} {row['suc6']:>8.1f} {row['suc1']:>8.1f} "
-            f"{_mm(row['pen_mm'])} {_div(row)} {row['errors']:>6d}"
-        )
-    yield (
-        f"{'ALL':<28} {metrics['n']:>6d} {metrics['suc6']:>8.1f} {metrics['suc1']:>8.1f} "
-        f"{_mm(metrics['pen_mm'])} {_div(metrics)} {metrics['errors']:>6d}"
-    )
-
-
-def write_json(metrics: dict, path: str | os.PathLike[str]) -> Path:
-    """Write metrics as JSON atomically (a temp file, removed if the write fails, then a rename)."""
-    import json
-
-    from effgrasp.atomic import atomic_write_bytes
-
-    path = Path(path)
-    # Serialise first: a metrics dict that cannot be written leaves nothing behind.
-    atomic_write_bytes(path, json.dumps(metrics, indent=2, allow_nan=False).encode())
-    return path
