@@ -1,15 +1,13 @@
-"""Benchmark and validation of the pybullet grasp evaluator.
+"""Benchmark of the grasp evaluators, and the command line of the simulation tools.
 
 - `run(n_grasps, workers)`: simulated grasps per second (the `sim` entry of effgrasp-bench),
   pybullet's at the top level and MuJoCo's under `mujoco` (`engine_throughput`, same
-  grasps, run after pybullet's). The grasps are the probe grasps of `probe_file` (good, bad and borderline, on
-  procedural objects) repeated with small random perturbations, a mix of contact-rich
-  and contact-free tests like a sampler's output.
-- `power_file(path)`: the 32 closed-finger power grasps of issue 11, touching, pushed
-  1 cm in and moved 5 cm away.
-- `validate(...)`: the sweep of docs/sim_validation.md: how each probe and power kind
-  scores under each setting of `sweep_settings` (grip torques, angle, contact
-  distance, drive gain, dt, solver iterations, the old millimetre squeeze).
+  grasps, run after pybullet's). The grasps are the probe grasps of `probe_file` (good,
+  bad and borderline, on procedural objects) repeated with small random perturbations, a
+  mix of contact-rich and contact-free tests like a sampler's output.
+- The grasp sets (`probe_file`, `power_file`) live in `effgrasp.benchmarks.sim_grasps`,
+  the settings sweep (`validate`, `sweep_settings`) in `effgrasp.benchmarks.sim_sweep`;
+  both are importable from here too.
 
     python -m effgrasp.benchmarks.sim bench --n 1000 --workers 2
     python -m effgrasp.benchmarks.sim probes /tmp/probes.pt
@@ -29,6 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_write_bytes
+from .sim_grasps import DEFAULT_OBJECTS, POWER_VARIANTS, power_file, probe_file
+from .sim_sweep import sweep_markdown, sweep_settings, validate
+
 __all__ = [
     "DEFAULT_OBJECTS",
     "POWER_VARIANTS",
@@ -39,141 +41,6 @@ __all__ = [
     "sweep_settings",
     "validate",
 ]
-
-#: Procedural objects of the probe set: (family, seed).
-DEFAULT_OBJECTS = (
-    ("cylinder", 0),
-    ("box", 0),
-    ("sphere", 0),
-    ("capsule", 0),
-    ("ellipsoid", 0),
-    ("convex_hull", 0),
-    ("mug", 0),
-    ("torus", 0),
-)
-
-
-def probe_file(
-    path: str | os.PathLike[str], objects=DEFAULT_OBJECTS, kinds=None
-) -> tuple[Path, list[str]]:
-    """Write a grasp file holding one probe grasp of each kind on each object.
-
-    Args:
-        path: grasp file to write.
-        objects: (family, seed) pairs.
-        kinds: probe kinds (default: all of `effgrasp.sim.probes.PROBE_KINDS`).
-
-    Returns:
-        (path, kinds per grasp in file order).
-    """
-    from effgrasp.io import load_object, save_grasps
-    from effgrasp.objects import default_cache_dir
-    from effgrasp.sim.penetration import HandGeometry
-    from effgrasp.sim.probes import PROBE_KINDS, probe_grasp
-    from effgrasp.sim.world import SimWorld
-
-    kinds = list(kinds or PROBE_KINDS)
-    world = SimWorld()
-    geom = HandGeometry(world.link_names, "hulls", n_hand_points=6000)
-    entries = [
-        {"name": f"{f}_{s}", "recipe": {"family": f, "seed": int(s)}, "scale": 1.0}
-        for f, s in objects
-    ]
-    states, index, labels = [], [], []
-    for k, entry in enumerate(entries):
-        obj = load_object(entry, cache_dir=default_cache_dir())
-        points = obj.points.numpy().astype(np.float64)
-        sdf = obj.sdf_numpy
-
-        for kind in kinds:
-            states.append(probe_grasp(kind, world, geom, points, sdf))
-            index.append(k)
-            labels.append(kind)
-    world.close()
-    save_grasps(
-        path,
-        np.asarray(states),
-        index,
-        entries,
-        sampler="effgrasp.sim.probes",
-        kinds=labels,
-    )
-    return Path(path), labels
-
-
-#: Variants of the power grasps (`power_file`): kind -> distance moved along the palm
-#: normal (m, > 0 into the object), on top of closing the palm's gap for "pushed".
-POWER_VARIANTS: dict[str, float] = {
-    "power": 0.0,  # fingers touching, no penetration: should hold
-    "power_pushed_1cm": 0.01,  # the palm moved to the object, then 1 cm in (Pen ~ 10 mm)
-    "power_away_5cm": -0.05,  # 5 cm back from the object: should fail
-}
-
-
-def power_file(
-    path: str | os.PathLike[str],
-    variants=tuple(POWER_VARIANTS),
-    angles: int = 8,
-    palm_gap: float = 0.003,
-) -> tuple[Path, list[str]]:
-    """Write the closed-finger power grasps of issue 11 to a grasp file.
-
-    Four objects (`effgrasp.sim.probes.POWER_SHAPES`: 5 x 5 x 10 cm box, capsule 5 cm
-    thick and 13 cm long, 6 x 12 cm cylinder, 7 cm sphere; meshes written beside the
-    file, `<stem>_meshes/`), each wrapped from `angles` approach angles about its long
-    axis: the palm `palm_gap` from the object, each finger closed until it touches
-    (`wrap_grasp(contact_depth=0)`: no penetration), then moved per `POWER_VARIANTS`
-    ("power_pushed_1cm" by palm_gap + 1 cm, so the palm sits 1 cm deep).
-
-    Returns:
-        (path, kind of each grasp in file order).
-    """
-    from effgrasp.io import load_object, save_grasps
-    from effgrasp.sim.penetration import HandGeometry
-    from effgrasp.sim.probes import (
-        POWER_SHAPES,
-        approach_rotation,
-        moved_grasp,
-        power_mesh,
-        wrap_grasp,
-    )
-    from effgrasp.sim.world import SimWorld
-
-    path = Path(path)
-    mesh_dir = path.parent / f"{path.stem}_meshes"
-    mesh_dir.mkdir(parents=True, exist_ok=True)
-    world = SimWorld()
-    geom = HandGeometry(world.link_names, "hulls", n_hand_points=6000)
-    entries, states, index, labels = [], [], [], []
-    for k, name in enumerate(POWER_SHAPES):
-        mesh_path = mesh_dir / f"{name}.obj"
-        power_mesh(name).export(mesh_path)
-        entry = {"name": name, "mesh_path": str(mesh_path), "scale": 1.0}
-        entries.append(entry)
-        obj = load_object(entry)
-        points = obj.points.numpy().astype(np.float64)
-        sdf = obj.sdf_numpy
-
-        for a in range(angles):
-            rot = approach_rotation(a * 2 * np.pi / angles)
-            state = wrap_grasp(
-                world, geom, points, sdf, rot=rot, palm_gap=palm_gap, contact_depth=0.0
-            )
-            for kind in variants:
-                move = POWER_VARIANTS[kind] + (palm_gap if kind == "power_pushed_1cm" else 0.0)
-                states.append(moved_grasp(state, move))
-                index.append(k)
-                labels.append(kind)
-    world.close()
-    save_grasps(
-        path,
-        np.asarray(states),
-        index,
-        entries,
-        sampler="effgrasp.benchmarks.sim.power_file",
-        kinds=labels,
-    )
-    return path, labels
 
 
 def _perturbed(data: dict, n: int, seed: int) -> dict:
@@ -252,173 +119,6 @@ def engine_throughput(data: dict, workers: int, engine: str) -> dict:
     }
 
 
-def sweep_settings(base=None) -> list[tuple[str, object]]:
-    """The settings of docs/sim_validation.md's sweep: (name, SimProtocol) pairs.
-
-    One change from the default per row: the grip's torque limits, angle, contact
-    distance and drive gain; dt (with the step counts scaled so the settle and force
-    phases last as long as DGA's 3.3 s and 0.83 s) and solver iterations; the old
-    millimetre squeeze ("depth" grip) at 1, 3 and 5 mm; and the remaining switches.
-    """
-    from effgrasp.sim import SimProtocol
-    from effgrasp.sim.protocol import LEGACY_GRIP
-
-    base = base or SimProtocol()
-    legacy = base.replace(**LEGACY_GRIP)
-    out = [("default", base)]
-    out += [(f"torque_scale={v}", base.replace(torque_scale=v)) for v in (0.25, 0.5, 2.0)]
-    out += [(f"grip_angle={v}", base.replace(grip_angle=v)) for v in (0.05, 0.1, 0.4)]
-    out += [
-        (f"squeeze_distance={v * 1000:.0f}mm", base.replace(squeeze_distance=v))
-        for v in (0.001, 0.002, 0.003)
-    ]
-    out += [
-        (f"joint_position_gain={v}", base.replace(joint_position_gain=v))
-        for v in (0.02, 0.1, 0.3)
-    ]
-    for dt in (1 / 120, 1 / 240):
-        out.append(
-            (
-                f"dt=1/{round(1 / dt)}",
-                base.replace(
-                    dt=dt,
-                    settle_steps=round(base.settle_steps * base.dt / dt),
-                    force_steps=round(base.force_steps * base.dt / dt),
-                ),
-            )
-        )
-    out += [(f"iters={it}", base.replace(solver_iterations=it)) for it in (10, 25, 150)]
-    out += [
-        ("reset_between_directions", base.replace(reset_between_directions=True)),
-        ("no_squeeze", base.replace(squeeze=False)),
-        ("capsules", base.replace(collision="capsules")),
-    ]
-    out += [
-        (f"old: depth {v * 1000:.0f}mm", legacy.replace(squeeze_depth=v))
-        for v in (0.001, 0.003, 0.005)
-    ]
-    return out
-
-
-def _merged(files) -> dict:
-    """One grasp dict from several grasp files (objects and kinds concatenated)."""
-    import torch
-
-    from effgrasp.io import load_grasps
-
-    parts = [load_grasps(f) for f in files]
-    objects, states, index, kinds = [], [], [], []
-    for d in parts:
-        index.append(d["object_index"] + len(objects))
-        objects += [dict(o) for o in d["objects"]]
-        states.append(d["states"])
-        kinds += list(d["meta"]["kinds"])
-    out = dict(parts[0])
-    out.update(
-        states=torch.cat(states),
-        object_index=torch.cat(index),
-        objects=objects,
-        meta={"kinds": kinds},
-    )
-    return out
-
-
-def validate(
-    grasp_files=None,
-    settings=None,
-    workers: int = 2,
-) -> dict:
-    """Score the probe and power grasps under each setting of `sweep_settings`.
-
-    Args:
-        grasp_files: grasp files with `meta.kinds` (default: `probe_file` and
-            `power_file`, built in a temp dir).
-        settings: (name, SimProtocol) pairs (default: `sweep_settings()`).
-        workers: worker processes.
-
-    Returns:
-        {"kinds": [...], "objects": [...], "runs": [{"setting", "seconds", "protocol",
-        "per_kind": {kind: {n, suc6, suc1, pen_mm, settle_mm, passed_directions}}}],
-        "per_grasp": {setting: [n passed per grasp]}}.
-    """
-    from effgrasp.sim import evaluate
-
-    tmp = None
-    if not grasp_files:
-        tmp = tempfile.TemporaryDirectory()
-        grasp_files = [
-            probe_file(Path(tmp.name) / "probes.pt")[0],
-            power_file(Path(tmp.name) / "power.pt")[0],
-        ]
-    data = _merged(grasp_files)
-    kinds = list(data["meta"]["kinds"])
-    runs, per_grasp = [], {}
-    for name, protocol in settings or sweep_settings():
-        print(f"[validate] {name}", file=sys.stderr, flush=True)
-        m = evaluate(
-            data, workers=workers, protocol=protocol, per_grasp=True, progress=False
-        )
-        rows = m["per_grasp"]
-        per_kind = {}
-        for kind in dict.fromkeys(kinds):
-            sel = [r for r, k in zip(rows, kinds) if k == kind]
-            per_kind[kind] = {
-                "n": len(sel),
-                "suc6": 100.0 * np.mean([r["suc6"] for r in sel]),
-                "suc1": 100.0 * np.mean([r["suc1"] for r in sel]),
-                "passed_directions": float(
-                    np.mean([sum(r["directions"].values()) for r in sel])
-                ),
-                "pen_mm": float(np.mean([r["pen_mm"] for r in sel])),
-                "settle_mm": float(
-                    np.mean([1000 * (r["settle_displacement_m"] or 0.0) for r in sel])
-                ),
-                "errors": int(sum(1 for r in sel if r["error"])),
-            }
-        runs.append(
-            {
-                "setting": name,
-                "seconds": m["seconds"],
-                "protocol": protocol.to_dict(),
-                "per_kind": per_kind,
-            }
-        )
-        per_grasp[name] = [sum(r["directions"].values()) for r in rows]
-    if tmp is not None:
-        tmp.cleanup()
-    return {
-        "kinds": kinds,
-        "objects": [o["name"] for o in data["objects"]],
-        "runs": runs,
-        "per_grasp": per_grasp,
-    }
-
-
-def _markdown(result: dict) -> str:
-    kinds = list(dict.fromkeys(result["kinds"]))
-    lines = [
-        "| setting | " + " | ".join(kinds) + " | s |",
-        "|---" * (len(kinds) + 2) + "|",
-    ]
-    for run_ in result["runs"]:
-        cells = [
-            f"{run_['per_kind'][k]['suc6']:.0f} ({run_['per_kind'][k]['passed_directions']:.1f})"
-            for k in kinds
-        ]
-        lines.append(
-            f"| {run_['setting']} | "
-            + " | ".join(cells)
-            + f" | {run_['seconds']:.1f} |"
-        )
-    default = result["runs"][0]["per_kind"]
-    lines += ["", "| kind | Pen mm | settle displacement mm |", "|---|---|---|"]
-    lines += [
-        f"| {k} | {default[k]['pen_mm']:.2f} | {default[k]['settle_mm']:.1f} |"
-        for k in kinds
-    ]
-    return "\n".join(lines)
-
-
 def main(argv=None) -> int:
     """`python -m effgrasp.benchmarks.sim {bench,validate}`."""
     parser = argparse.ArgumentParser(prog="python -m effgrasp.benchmarks.sim")
@@ -458,8 +158,8 @@ def main(argv=None) -> int:
             settings = [(n, p) for n, p in settings if n in args.only]
         result = validate(args.grasps, settings=settings, workers=args.workers)
         if args.json:
-            Path(args.json).write_text(json.dumps(result, indent=2))
-        print(_markdown(result))
+            atomic_write_bytes(args.json, json.dumps(result, indent=2).encode())  # NaN kept, as before
+        print(sweep_markdown(result))
     return 0
 
 

@@ -78,14 +78,14 @@ def build_validation_file(out: str | Path, dataset_root: str | Path = "data/synt
         dataset_root: the embedded dataset (or another synthetic-layout dataset).
         split: its split whose grasps are used.
         per_object: dataset grasps per object (each also spoiled in every way).
-        with_probes: append the probe grasps (`effgrasp.benchmarks.sim.probe_file`).
+        with_probes: append the probe grasps (`effgrasp.benchmarks.sim_grasps.probe_file`).
 
     Returns:
         (path, kinds), kinds in file order.
     """
     import torch
 
-    from effgrasp.benchmarks.sim import _merged, probe_file
+    from effgrasp.benchmarks.sim_grasps import merged_grasps, probe_file
     from effgrasp.cli.data import export_dataset
     from effgrasp.io import load_grasps, save_grasps
 
@@ -104,7 +104,7 @@ def build_validation_file(out: str | Path, dataset_root: str | Path = "data/synt
         files = [path]
         if with_probes:
             files.append(probe_file(Path(tmp) / "probes.pt")[0])
-        merged = _merged(files)
+        merged = merged_grasps(files)
         final = save_grasps(out, merged["states"], merged["object_index"], merged["objects"],
                             kinds=merged["meta"]["kinds"], source=str(dataset_root), split=split)
     return final, list(merged["meta"]["kinds"])

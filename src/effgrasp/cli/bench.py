@@ -24,8 +24,9 @@ __all__ = ["available_benchmarks", "main"]
 
 #: Modules of effgrasp.benchmarks that are not benchmarks: the timing helpers, and the
 #: evaluator's validation set (a study of the verdicts, minutes of simulation, run as
-#: `python -m effgrasp.benchmarks.validation`), which has no `run`.
-_HELPERS = {"timing", "validation"}
+#: `python -m effgrasp.benchmarks.validation`), which has no `run`, and the simulation
+#: benchmark's grasp sets and settings sweep (`python -m effgrasp.benchmarks.sim`).
+_HELPERS = {"timing", "validation", "sim_grasps", "sim_sweep"}
 
 
 def available_benchmarks() -> list[str]:
