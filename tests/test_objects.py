@@ -285,3 +285,26 @@ def test_bucket_search_is_exact_whenever_it_says_so() -> None:
     assert exact[:2000].mean() > 0.9
     outside = ((queries < b.lo) | (queries >= b.lo + b.size * b.dims)).any(axis=1)
     assert outside.any() and not exact[outside].any()
+
+
+def test_a_translated_object_is_the_same_object_moved(tmp_path) -> None:
+    """effgrasp-sample moves a user's mesh to its centre of mass: the copy's distances,
+    points and meshes are the original's moved, with no SDF rebuild."""
+    import numpy as np
+    import torch
+    import trimesh
+
+    from effgrasp.objects import ObjectModel
+
+    mesh = trimesh.creation.box((0.05, 0.08, 0.12))
+    mesh.apply_translation((0.2, -0.1, 0.05))
+    obj = ObjectModel.from_trimesh(mesh, "box", n_points=512, cache_dir=tmp_path)
+    moved = obj.translated(-obj.center)
+    assert np.allclose(moved.center, 0.0, atol=1e-9) and np.allclose(obj.center, (0.2, -0.1, 0.05))
+    assert torch.allclose(moved.points, obj.points - torch.as_tensor(obj.center, dtype=torch.float32), atol=1e-7)
+    assert np.allclose(moved.display_mesh.bounds, obj.display_mesh.bounds - obj.center)
+    queries = torch.rand(256, 3) * 0.2 - 0.1
+    shift = torch.as_tensor(obj.center, dtype=torch.float32)
+    assert torch.allclose(moved.sdf(queries), obj.sdf(queries + shift), atol=1e-6)
+    assert moved.sdf_grid.build_seconds == obj.sdf_grid.build_seconds  # the same values, not rebuilt
+    assert moved.sdf(torch.zeros(1, 3)).item() < -0.02  # the box's centre is inside

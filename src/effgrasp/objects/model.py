@@ -294,6 +294,36 @@ class ObjectModel:
         distance, index = nearest_points(points, self.points)
         return (distance, index) if return_index else distance
 
+    def translated(self, offset: Sequence[float] | np.ndarray) -> ObjectModel:
+        """A copy of this object moved by `offset`: meshes, points and SDF grid.
+
+        The grid's box moves with the mesh and its values are kept (distances do not
+        change under a translation), so the copy costs no SDF build. `effgrasp-sample`
+        samples a user's mesh moved to its centre of mass, where the training objects
+        sit, and moves the grasps back.
+
+        Args:
+            offset: (3,) metres added to every vertex and point.
+
+        Returns:
+            A new ObjectModel (``mesh_path`` kept, as the source file it came from);
+            this one is not changed.
+        """
+        off = np.asarray(offset, dtype=np.float64).reshape(3)
+        grid = self.sdf_grid  # built (or read from the cache) for this mesh, then moved
+        new = object.__new__(ObjectModel)
+        new.__dict__.update(self.__dict__)
+        new.repair = dict(self.repair)
+        new.mesh = self.mesh.copy()
+        new.mesh.apply_translation(off)
+        new.display_mesh = self.display_mesh.copy()
+        new.display_mesh.apply_translation(off)
+        new.points = self.points + torch.as_tensor(off, dtype=self.dtype, device=self.device)
+        new.normals = self.normals.clone()
+        new._sdf_grid = SDFGrid(grid.values, grid.lower + off, grid.upper + off, grid.build_seconds)
+        new._sdf_grid.to(self.device, self.dtype)
+        return new
+
     # -- devices -------------------------------------------------------------------
     def to(self, device: str | torch.device | None = None, dtype: torch.dtype | None = None) -> ObjectModel:
         """Move ``points``/``normals`` (and a built SDF grid) in place; returns self."""
