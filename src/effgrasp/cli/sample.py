@@ -15,10 +15,12 @@ import json
 import sys
 
 import hydra
+import numpy as np
 import torch
 from omegaconf import DictConfig
 
 from ..atomic import atomic_write_bytes
+from ..errors import ConfigError
 from .config import CONF_DIR, register_resolvers
 from .errors import USER_ERRORS, UserError, one_line, unwrap_instantiation_error
 from .sample_inputs import checkpoint_path, object_entries, object_points
@@ -66,6 +68,9 @@ def sample(cfg: DictConfig) -> dict:
     check_for_kind(cfg, ckpt, guidance)
     hand = build_hand(cfg)
     size_check = str(cfg.get("size_check", "warn"))
+    centre = cfg.get("centre_objects", True)
+    if not isinstance(centre, bool):
+        raise ConfigError(f"centre_objects must be true or false, got {centre!r}")
     warm = None
     if calls_kernel(guidance, energy, str(cfg.device)):
         from effgrasp.energy import kernels
@@ -102,6 +107,11 @@ def sample(cfg: DictConfig) -> dict:
     n_points = object_points(cfg, module)
     states, index, seconds, terms = [], [], 0.0, {"total": [], "erf": [], "spf": [], "srf": []}
     first_traj = None
+    # A user's mesh sits where its file put it (CAD origins are often a corner or the
+    # table), while the model learnt objects centred on their centre of mass: grasps of a
+    # can 10 cm off its origin held 4x less often. Each is sampled moved to its centre and
+    # the grasps are moved back, so the saved states are in the file's frame.
+    offsets = [(o.center if centre else np.zeros(3)) for o in objects] if objects is not None else None
     from tqdm.auto import tqdm
 
     for k, entry in enumerate(tqdm(entries, desc="sampling", unit="object", disable=len(entries) < 2)):
@@ -109,25 +119,33 @@ def sample(cfg: DictConfig) -> dict:
             load_object(entry, n_points=10240, size_check=size_check).to(cfg.device)
         if dm is not None:
             points, normals = dm.object_points(entry["name"], entry["scale"], n=n_points, seed=cfg.seed)
+            where = obj
         else:
-            pick = torch.randperm(obj.points.shape[0], generator=torch.Generator().manual_seed(cfg.seed))
-            points, normals = obj.points[pick[:n_points]], obj.normals[pick[:n_points]]
+            where = obj.translated(-offsets[k]) if offsets[k].any() else obj
+            pick = torch.randperm(where.points.shape[0], generator=torch.Generator().manual_seed(cfg.seed))
+            points, normals = where.points[pick[:n_points]], where.normals[pick[:n_points]]
         gen = torch.Generator(device=cfg.device).manual_seed(int(cfg.seed) * 1009 + k)
         keep_traj = cfg.rerun is not None and k == 0
-        res = sampler.sample(points, normals, n, guidance=guidance, hand=hand, obj=obj, energy=energy,
+        res = sampler.sample(points, normals, n, guidance=guidance, hand=hand, obj=where, energy=energy,
                              generator=gen, return_trajectory=keep_traj)
-        e = energy(hand, obj, res.states)
+        e = energy(hand, where, res.states)
         for name in terms:
             terms[name].append(getattr(e, name).cpu())
-        states.append(res.states.cpu())
+        shift = torch.zeros(res.states.shape[-1], dtype=res.states.dtype)
+        if offsets is not None:
+            shift[:3] = torch.as_tensor(offsets[k], dtype=res.states.dtype)  # t only: R is unchanged
+        states.append(res.states.cpu() + shift)
         index.append(torch.full((n,), k, dtype=torch.long))
         seconds += res.seconds
         if keep_traj:
-            first_traj = (sampler.trajectory_states(res).cpu(), obj)
+            first_traj = (sampler.trajectory_states(res).cpu() + shift, obj)
     meta = {"ckpt_path": str(ckpt), "kind": sampler.kind, "nfe": sampler.nfe, "method": sampler.method,
             "guidance": None if cfg.get("guidance") is None else
             {"target": cfg.guidance._target_, **{k: v for k, v in dict(cfg.guidance).items() if not k.startswith("_")}},
             "energy": energy.config(), "seed": int(cfg.seed), "object_points": n_points}
+    if offsets is not None:
+        # where each mesh was sampled from: its centre of mass in the file's frame, metres
+        meta["sampled_at_centre"] = {e["name"]: [round(float(v), 6) for v in c] for e, c in zip(entries, offsets)}
     # The samples pose the hand of the states the model learnt, whatever objects it sampled for.
     convention = module.hand_convention
     if convention == "dga_urdf" and cfg.get("hand_urdf") is None:

@@ -1,0 +1,53 @@
+"""effgrasp-sample samples a user's mesh at its centre of mass and saves the grasps in
+the file's frame (bug: a can 10 cm off its file's origin held 0 % of its vanilla grasps
+against 25 % at the origin, with no message)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import trimesh
+
+from effgrasp.cli.sample import sample
+from effgrasp.study.runner import _compose
+
+OFFSET = (0.1, -0.05, 0.02)
+
+
+@pytest.fixture(scope="module")
+def meshes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("centre")
+    can = trimesh.creation.cylinder(radius=0.033, height=0.12, sections=48)
+    can.export(root / "can.obj")
+    can.apply_translation(OFFSET)
+    can.export(root / "can_moved.obj")
+    return root
+
+
+def _run(root, name: str, *extra: str) -> tuple[dict, dict]:
+    out = root / f"{name}{len(extra)}.pt"
+    summary = sample(_compose([f"object={root / name}.obj", "n=4", "nfe=3", "guidance=none", f"out={out}", *extra]))
+    return summary, torch.load(out, weights_only=False)
+
+
+def test_grasps_of_a_moved_mesh_are_the_same_grasps_moved(meshes) -> None:
+    s0, at_origin = _run(meshes, "can")
+    s1, moved = _run(meshes, "can_moved")
+    shift = torch.tensor(OFFSET)
+    assert torch.allclose(moved["states"][:, :3] - at_origin["states"][:, :3], shift.expand(4, 3), atol=1e-6)
+    assert torch.allclose(moved["states"][:, 3:], at_origin["states"][:, 3:], atol=1e-5)
+    assert moved["meta"]["sampled_at_centre"]["can_moved"] == pytest.approx(list(OFFSET), abs=1e-6)
+    for term in ("erf", "spf", "srf"):  # the energies are of the same grasps on the same object
+        assert s1["energy"][term]["mean"] == pytest.approx(s0["energy"][term]["mean"], abs=1e-5)
+
+
+def test_centring_can_be_turned_off_and_is_checked(meshes) -> None:
+    _, at_origin = _run(meshes, "can")
+    _, raw = _run(meshes, "can_moved", "centre_objects=false")
+    # in the file's frame the network sees a cloud away from the origin: other grasps
+    assert not torch.allclose(raw["states"][:, :3] - at_origin["states"][:, :3], torch.tensor(OFFSET), atol=1e-3)
+    assert raw["meta"]["sampled_at_centre"]["can_moved"] == [0.0, 0.0, 0.0]
+    from effgrasp.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="centre_objects must be true or false"):
+        _run(meshes, "can", "centre_objects=maybe")
