@@ -319,3 +319,44 @@ def test_the_table_shows_no_div_where_it_is_undefined() -> None:
     measured = {**rows, "name": "box", "div": 0.25, "div_objects": 1}
     lines = list(iter_rows({**measured, "name": "ALL", "objects": [rows, measured]}))
     assert lines[1].split()[5] == "-" and lines[2].split()[5] == "0.250" and lines[3].split()[5] == "0.250"
+
+
+# -- the walkthrough's findings ---------------------------------------------------------
+
+
+def test_a_mesh_given_as_the_grasp_file_is_one_line_naming_what_was_expected(tmp_path, capsys) -> None:
+    """Walkthrough: `effgrasp-eval can.stl` printed torch's weights_only advice (load it with
+    weights_only=False) instead of saying that a mesh is no grasp file."""
+    import trimesh
+
+    mesh = tmp_path / "can.stl"
+    trimesh.creation.cylinder(radius=0.03, height=0.1).export(mesh)
+    line = _refused(capsys, str(mesh), "--out", str(tmp_path / "m.json"))
+    assert f"{mesh}: not a grasp file: expected a torch file written by effgrasp-sample or effgrasp-data export" \
+        in line, line
+    assert "this is not a torch file (a .stl mesh? sample grasps for it with effgrasp-sample object=" in line, line
+    assert "weights_only" not in line, line
+
+
+def test_a_reader_that_stops_early_ends_the_run_quietly(tmp_path, cube, monkeypatch) -> None:
+    """Walkthrough: `effgrasp-eval ... | head -3` ended with a BrokenPipeError traceback. Now
+    the status is 141 (128 + SIGPIPE, as for `cat`), and the metrics are written."""
+    file = _grasp_file(tmp_path / "g.pt", [cube])
+    read, write = os.pipe()
+    os.close(read)  # the reader has gone before the first line
+    with os.fdopen(write, "w") as stdout:
+        monkeypatch.setattr(sys, "stdout", stdout)
+        status = main([str(file), "--out", str(tmp_path / "m.json"), "--workers", "1", "--no-progress"])
+        monkeypatch.undo()
+    assert status == 141 and json.loads((tmp_path / "m.json").read_text())["n"] == 1
+
+
+def test_size_check_error_advises_sampling_again(tmp_path, cube, capsys) -> None:
+    """Walkthrough: `--size-check error` on a mesh in the wrong units advised `try
+    object_scale=0.001`, an option effgrasp-eval has not: the grasps must be sampled again."""
+    file = _grasp_file(tmp_path / "g.pt", [{**cube, "scale": 1000.0}])  # a 60 m cube
+    line = _refused(capsys, str(file), "--out", str(tmp_path / "m.json"), "--size-check", "error",
+                    "--workers", "1", "--no-progress")
+    assert "largest extent 60 m" in line and line.endswith(
+        "is the mesh in metres? sample again with effgrasp-sample object_scale=1"), line
+    assert "try object_scale" not in line

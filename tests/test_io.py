@@ -125,6 +125,72 @@ def test_a_grasp_file_pins_its_mesh_file(tmp_path) -> None:
     load_object({k: v for k, v in entry.items() if k != "mesh_sha256"}, n_points=64)  # the way out it names
 
 
+def test_a_mesh_is_not_a_grasp_file(tmp_path) -> None:
+    """Walkthrough: a mesh given as a grasp file got torch's advice to load it with
+    weights_only=False (which would run the code a file holds)."""
+    from effgrasp.objects.shapes import make_shape
+
+    mesh = tmp_path / "can.stl"
+    make_shape("box", 0).export(mesh)
+    with pytest.raises(ValueError, match=r"can.stl: not a grasp file: expected a torch file written by "
+                                         r"effgrasp-sample or effgrasp-data export; this is not a torch file") as info:
+        load_grasps(mesh)
+    assert "weights_only" not in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(ValueError, match="is a folder, not a grasp file"):
+        load_grasps(tmp_path)
+
+
+def _gltf(folder: Path, size: float) -> Path:
+    """A box as a .gltf with its geometry in external .bin buffers (trimesh's layout)."""
+    import trimesh
+    from trimesh.exchange.gltf import export_gltf
+
+    folder.mkdir(exist_ok=True)
+    for name, data in export_gltf(trimesh.Scene(trimesh.creation.box((size, size, size)))).items():
+        (folder / name).write_bytes(data)
+    return folder / "model.gltf"
+
+
+def test_a_gltf_pin_covers_its_external_buffers(tmp_path) -> None:
+    """Walkthrough: rewriting a .gltf's .bin buffers changed the shape while its
+    mesh_sha256 still held (it was of the .gltf's JSON alone)."""
+    import hashlib
+
+    from effgrasp.errors import MeshError
+    from effgrasp.io.grasps import mesh_digest
+
+    gltf = _gltf(tmp_path / "box", 0.05)
+    path = save_grasps(tmp_path / "g.pt", torch.zeros(1, 33), [0], [{"name": "box", "mesh_path": str(gltf)}])
+    (entry,) = load_grasps(path)["objects"]
+    assert load_object(entry, n_points=64).name == "box"
+    json_bytes = gltf.read_bytes()
+    bigger = _gltf(tmp_path / "bigger", 0.08)  # the same JSON but for its bounds, other buffers
+    for buffer in bigger.parent.glob("*.bin"):
+        (gltf.parent / buffer.name).write_bytes(buffer.read_bytes())
+    assert gltf.read_bytes() == json_bytes
+    with pytest.raises(MeshError, match="model.gltf: the mesh file or a buffer it names has changed since the grasps"):
+        load_object(entry, n_points=64)
+    # A pin an older effgrasp wrote (of the .gltf's bytes alone) still holds for the file.
+    legacy = {**entry, "mesh_sha256": hashlib.sha256(json_bytes).hexdigest()}
+    assert load_object(legacy, n_points=64).name == "box"
+    (gltf.parent / "gltf_buffer_0.bin").unlink()
+    with pytest.raises(MeshError, match=r"model.gltf: buffer 0 \(gltf_buffer_0.bin\) is not there"):
+        mesh_digest(gltf)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".stl", ".ply", ".glb", ".off"])
+def test_other_mesh_digests_are_of_the_files_bytes_as_before(tmp_path, suffix) -> None:
+    """Older grasp files pinned these formats by their bytes: they must still verify."""
+    import hashlib
+
+    from effgrasp.io.grasps import mesh_digest
+    from effgrasp.objects.shapes import make_shape
+
+    mesh = tmp_path / f"box{suffix}"
+    make_shape("box", 0).export(mesh)
+    assert mesh_digest(mesh) == hashlib.sha256(mesh.read_bytes()).hexdigest()
+
+
 # ---------------------------------------------------------------- DGA-layout grasp files
 def _dga_file(tmp_path: Path, scale_values: list) -> Path:
     from effgrasp.io.dga import write_dga_grasps

@@ -472,3 +472,92 @@ def test_evaluate_is_refused_before_sampling_where_the_grasps_pose_another_hand(
     urdf = SimpleNamespace(record=lambda: {"name": "shadowhand"})
     with pytest.raises(ConfigError, match="hand_urdf=dga.urdf is another hand"):
         check_evaluable(OmegaConf.create({"evaluate": True, "hand_urdf": "dga.urdf"}), "mjcf.ckpt", mjcf, urdf)
+
+
+# -- 10: the walkthrough's findings ---------------------------------------------------
+
+
+def _metrics_both(errors: int, div_objects: int) -> dict:
+    """What `evaluate(..., engine="both")` returns, the figures the summary keeps."""
+    engine = {"suc6": 25.0, "suc1": 50.0, "valid": 25.0, "div": 0.0 if not div_objects else 0.21,
+              "div_objects": div_objects, "errors": errors}
+    return {"n": 4, **engine, "pen_mm": 32189.48, "valid_pen_mm": 5.0, "failed_objects": [], "objects": [],
+            **{f"{k}_{name}": v for name in ("pybullet", "mujoco") for k, v in engine.items()},
+            "agreement": {"agreement": 100.0, "kappa": 1.0}, "engine": "both",
+            "engines": {"pybullet": {"version": "3"}, "mujoco": {"version": "4"}}, "seconds": 1.0}
+
+
+def _summary(sim: dict) -> dict:
+    return {"guidance": None, "n": 4, "objects": 1, "kind": "flow", "method": "euler", "nfe": 10,
+            "ms_per_grasp": 1.0, "energy": {}, "grasps": "g.pt", "sim": sim}
+
+
+def test_sample_summary_shows_what_effgrasp_eval_shows(capsys) -> None:
+    """Walkthrough: the summary printed `Pen / Div 32189.48 mm / 0.000 rad` where eval shows
+    Div '-' (no object with two Suc.6 grasps), no errors line for 3 solver blow-ups, and
+    pybullet's Suc.6 / Suc.1 / valid unlabelled under eval_engine=both."""
+    from effgrasp.cli.sample import _print
+    from effgrasp.sim.report import sim_summary
+
+    sim = sim_summary(_metrics_both(errors=3, div_objects=0))
+    assert sim["errors"] == 3 and sim["errors_mujoco"] == 3 and sim["engines"] == ["pybullet", "mujoco"]
+    _print(_summary(sim))
+    out = capsys.readouterr().out
+    assert "Pen / Div (Div: pybullet)     32189.48 mm / - rad\n" in out, out
+    assert "Suc.6 / Suc.1 (pybullet)          25.0 / 50.0 %\n" in out, out
+    assert "valid (pybullet, Pen < 5 mm)      25.0 %\n" in out, out
+    assert "errors (pybullet)                    3" in out, out
+    assert "per engine                   Suc.6 agreement 100.0 %\n" in out, out
+    assert "    mujoco    Suc.6  25.0 %  Suc.1  50.0 %  valid  25.0 %  errors 3\n" in out, out
+    _print(_summary(sim_summary({**_metrics_both(errors=0, div_objects=1), "engine": "pybullet",
+                                 "engines": {"pybullet": {}}})))
+    out = capsys.readouterr().out
+    assert "mm / 0.210 rad" in out and "errors" not in out and "per engine" not in out, out
+
+
+def test_a_folder_given_as_a_mesh_is_called_a_folder(tmp_path, cube, no_work, capsys) -> None:
+    """Walkthrough: `object=DIR` said `no such mesh file`, `effgrasp-data mesh DIR` said
+    `mesh file not found`: the path exists."""
+    with pytest.raises(UserError, match=r"object=.*: is a folder, not a mesh file"):
+        sample(_cfg(tmp_path, f"object={tmp_path}", f"out={tmp_path / 'g.pt'}"))
+    objs = tmp_path / "objs.json"
+    objs.write_text(json.dumps([{"name": "here", "mesh_path": "."}]))
+    with pytest.raises(UserError, match=r"entry 0 \(here\): mesh_path \. is a folder, not a mesh file"):
+        read_objects_file(objs)
+    line = _one_line_error(capsys, data_main(["mesh", str(tmp_path)]))
+    assert f"{tmp_path}: is a folder, not a mesh file" in line, line
+    with pytest.raises(MeshError, match="is a folder, not a mesh file"):
+        load_mesh(tmp_path)
+
+
+def test_objects_file_refuses_two_entries_of_one_name(tmp_path, cube) -> None:
+    """Walkthrough: two entries named alike were sampled, and every table showed two rows
+    of that name."""
+    objs = tmp_path / "objs.json"
+    objs.write_text(json.dumps([{"name": "can", "mesh_path": "cube.obj"}, {"name": "box", "mesh_path": "cube.obj"},
+                                {"name": "can", "mesh_path": "cube.obj", "scale": 0.5}]))
+    with pytest.raises(InputError, match=r"objects_file=.*objs.json: entries 0 and 2 are both named 'can'"):
+        read_objects_file(objs)
+
+
+@pytest.mark.parametrize("option, match", [
+    ("out=P/o.stl", r"out=.*o.stl: a grasp file \(a torch file\) must end in .pt, not .stl; use e.g. out=.*o.pt$"),
+    ("out=P/grasps", r"out=.*grasps: a grasp file \(a torch file\) must end in .pt; use e.g. out=.*grasps.pt$"),
+    ("rerun=P/r.txt", r"rerun=.*r.txt: a rerun recording must end in .rrd, not .txt; use e.g. rerun=.*r.rrd$"),
+])
+def test_sample_refuses_output_suffixes_that_misname_the_file(tmp_path, cube, keep, no_work, option, match) -> None:
+    """Walkthrough: out=o.stl wrote a torch file that passes for a mesh, rerun=r.txt a recording."""
+    option = option.replace("P/", f"{tmp_path}/")
+    overrides = [option] if option.startswith("out=") else [f"out={keep}", option]
+    with pytest.raises(UserError, match=match):
+        sample(_cfg(tmp_path, f"object={cube}", *overrides))
+    assert keep.read_bytes() == b"the user's grasps" and not list(tmp_path.glob("o.*"))
+
+
+def test_sample_takes_the_output_suffixes_in_any_case(tmp_path) -> None:
+    from omegaconf import OmegaConf
+
+    from effgrasp.cli.sample_settings import output_paths
+
+    cfg = OmegaConf.create({"out": str(tmp_path / "G.PT"), "rerun": str(tmp_path / "T.RRD"), "evaluate": False})
+    assert output_paths(cfg, [])["rerun"] == tmp_path / "T.RRD"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from collections.abc import Iterable
 from pathlib import Path
@@ -17,7 +18,7 @@ from typing import NoReturn
 from ..errors import InputError
 
 __all__ = ["USER_ERRORS", "OneLineArgumentParser", "UserError", "check_output", "check_output_dir", "fail",
-           "one_line", "report", "unwrap_instantiation_error"]
+           "one_line", "print_lines", "report", "unwrap_instantiation_error"]
 
 
 class UserError(Exception):
@@ -64,6 +65,26 @@ def report(prog: str, exc: BaseException | str) -> int:
 def fail(prog: str, exc: BaseException | str) -> NoReturn:
     """Print `prog: error: message` (one line) on stderr and exit 2."""
     raise SystemExit(report(prog, exc))
+
+
+def print_lines(lines: Iterable[str]) -> int:
+    """Print `lines` on stdout; returns the exit status: 0, or 141 (128 + SIGPIPE, what a
+    shell reports for `cat` in `cat f | head`) where the reader of stdout has gone.
+
+    `effgrasp-eval ... | head -3` closes the pipe after three lines: the rest is not
+    wanted, which is no error to report with a traceback. stdout is pointed at /dev/null
+    so that the interpreter's own flush at exit does not fail again.
+    """
+    try:
+        for line in lines:
+            print(line)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 128 + signal.SIGPIPE
+    return 0
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):

@@ -14,10 +14,11 @@ Suc.6 agreement, Cohen's kappa and the 2x2 table, overall and per object.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
 
-from .errors import USER_ERRORS, OneLineArgumentParser, UserError, check_output, fail, one_line, report
+from .errors import USER_ERRORS, OneLineArgumentParser, UserError, check_output, fail, one_line, print_lines, report
 
 PROG = "effgrasp-eval"
 
@@ -114,8 +115,15 @@ def _load_failures(metrics: dict) -> list[tuple[str, int]]:
     for f in metrics.get("failed_objects", []):
         where = f.get("mesh_path")
         file = f" ({where})" if where and str(where) not in f["error"] else ""  # most messages name it already
-        out.append((f"object {f['name']!r}{file}: {one_line(f['error'])}", int(f["n"])))
+        out.append((f"object {f['name']!r}{file}: {_eval_advice(one_line(f['error']))}", int(f["n"])))
     return out
+
+
+def _eval_advice(message: str) -> str:
+    """A load error with the fix that is true here: the size check (--size-check error)
+    suggests effgrasp-sample's `object_scale=S`, which effgrasp-eval has not; the grasps
+    were sampled for the object at the grasp file's scale, so they must be sampled again."""
+    return re.sub(r"\btry object_scale=", "sample again with effgrasp-sample object_scale=", message)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -159,28 +167,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_json(metrics, out)
     except OSError as exc:
         return report(PROG, f"--out {args.out}: cannot write the metrics: {exc.strerror or exc}")
-    for line in iter_rows(metrics):
-        print(line)
-    for line in _engine_lines(metrics):
-        print(line)
-    print(
+    # The metrics file is written: a reader that stops early (`| head`) loses nothing.
+    return print_lines([
+        *iter_rows(metrics), *_engine_lines(metrics),
         f"{metrics['n']} grasps in {metrics['seconds']:.1f} s ({metrics['grasps_per_second']:.1f} grasps/s, "
-        f"{metrics['workers']} workers); metrics written to {args.out}"
-    )
-    return 0
+        f"{metrics['workers']} workers); metrics written to {args.out}"])
 
 
 def _engine_lines(metrics: dict) -> list[str]:
     """The engine(s), the strict valid rate, and with two engines their agreement."""
     from effgrasp.sim.agreement import iter_agreement_rows
+    from effgrasp.sim.report import engine_rows, engines_of
 
-    names = list(metrics.get("engines", {})) or ["pybullet"]
+    names = engines_of(metrics)
     lines = [f"engine: {metrics.get('engine', 'pybullet')}; valid (Suc.6 and Pen < {metrics['valid_pen_mm']:g} mm): "
              f"{metrics['valid']:.1f} %" + (f" ({names[0]}'s, as the table above)" if len(names) > 1 else "")]
+    lines += engine_rows(metrics)
     if len(names) > 1:
-        for name in names:
-            lines.append(f"  {name:<9} Suc.6 {metrics[f'suc6_{name}']:5.1f} %  Suc.1 {metrics[f'suc1_{name}']:5.1f} %  "
-                         f"valid {metrics[f'valid_{name}']:5.1f} %  errors {metrics[f'errors_{name}']}")
         lines += iter_agreement_rows(metrics["agreement"], tuple(metrics["agreement"]["engines"]))
     return lines
 

@@ -162,14 +162,12 @@ def sample(cfg: DictConfig) -> dict:
     per_grasp = None
     if cfg.get("evaluate", False):
         from effgrasp.sim import evaluate, write_json
+        from effgrasp.sim.report import sim_summary
 
         metrics = evaluate(out, workers=cfg.get("eval_workers"), per_grasp=True, progress=True,
                            engine=str(cfg.get("eval_engine", "pybullet")))
         write_json(metrics, paths["metrics"])
-        summary["sim"] = {k: metrics[k] for k in metrics
-                          if k.split("_")[0] in ("suc6", "suc1", "valid", "div") or k in ("pen_mm", "n", "engine")}
-        if "agreement" in metrics:
-            summary["sim"]["agreement"] = metrics["agreement"]["agreement"]
+        summary["sim"] = sim_summary(metrics)
         per_grasp = metrics.get("per_grasp")
     if first_traj is not None:
         from effgrasp.viz import write_trajectory_recording
@@ -198,14 +196,27 @@ def _print(summary: dict) -> None:
         unit = "" if name == "total" else " m"
         print(f"  {name:<6} mean / median       {stats['mean']:9.4f} / {stats['median']:.4f}{unit}")
     if summary.get("sim"):
+        # The figures of effgrasp-eval's output, formatted by the same code: each names
+        # the engine whose verdicts it counts (the primary one's with eval_engine=both).
+        from effgrasp.sim.report import div_text, engine_rows, engines_of, pen_text
+
+        def row(label: str, value: str) -> None:
+            print(f"  {label:<29}{value}")
+
         sim = summary["sim"]
-        print(f"  Suc.6 / Suc.1                {sim['suc6']:9.1f} / {sim['suc1']:.1f} %")
-        if "suc6_mujoco" in sim and "suc6_pybullet" in sim:
-            print(f"  Suc.6 pybullet / MuJoCo      {sim['suc6_pybullet']:9.1f} / {sim['suc6_mujoco']:.1f} %"
-                  f"   (agreement {sim.get('agreement', float('nan')):.1f} %)")
+        engine = engines_of(sim)[0]
+        row(f"Suc.6 / Suc.1 ({engine})", f"{sim['suc6']:9.1f} / {sim['suc1']:.1f} %")
         if sim.get("valid") is not None:
-            print(f"  valid (Suc.6, Pen < 5 mm)    {sim['valid']:9.1f} %")
-        print(f"  Pen / Div                    {sim['pen_mm']:9.2f} mm / {sim['div'] or 0.0:.3f} rad")
+            row(f"valid ({engine}, Pen < {sim.get('valid_pen_mm', 5.0):g} mm)", f"{sim['valid']:9.1f} %")
+        row(f"Pen / Div (Div: {engine})", f"{pen_text(sim['pen_mm']):>9} mm / {div_text(sim)} rad")
+        if sim.get("errors"):
+            row(f"errors ({engine})", f"{sim['errors']:9d}   (grasps whose simulation failed: see the metrics JSON)")
+        per_engine = engine_rows(sim)
+        if per_engine:
+            agreement = sim.get("agreement")
+            row("per engine", "Suc.6 agreement " + ("-" if agreement is None else f"{agreement:.1f} %"))
+            for line in per_engine:
+                print(f"  {line}")
     print(f"  grasps                       {summary['grasps']}")
     if summary.get("rerun"):
         print(f"  rerun                        {summary['rerun']}   (play: rerun {summary['rerun']})")

@@ -37,10 +37,12 @@ def read_objects_file(path: Path) -> list[dict]:
         One {"name", "mesh_path" (absolute), "scale"} a listed object, in file order.
 
     Raises:
-        UserError: no such file, or an entry's mesh file is missing.
-        InputError: not JSON, not a non-empty list, or an entry without a name, a mesh
-            path or a positive scale.
+        UserError: no such file (or a folder), or an entry's mesh file is missing (or a folder).
+        InputError: not JSON, not a non-empty list, an entry without a name, a mesh
+            path or a positive scale, or two entries of one name.
     """
+    if path.is_dir():
+        raise UserError(f"objects_file={path}: is a folder; expected a JSON list of objects")
     if not path.is_file():
         raise UserError(f"objects_file={path}: no such file")
     try:
@@ -50,7 +52,7 @@ def read_objects_file(path: Path) -> list[dict]:
     if not isinstance(entries, list) or not entries:
         raise InputError(f"objects_file={path}: expected a non-empty JSON list of objects")
     folder = path.resolve().parent
-    out = []
+    out, first_of = [], {}
     for i, e in enumerate(entries):
         if not isinstance(e, dict) or not {"name", "mesh_path"} <= set(e):
             raise InputError(f"objects_file={path}: entry {i} needs 'name' and 'mesh_path' (and 'scale')")
@@ -61,10 +63,19 @@ def read_objects_file(path: Path) -> list[dict]:
         if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < float(scale) < float("inf"):
             raise InputError(f"objects_file={path}: entry {i} ({e['name']}): scale must be a number > 0, got {scale!r}")
         mesh = folder / Path(e["mesh_path"]).expanduser()  # an absolute mesh_path replaces the folder
+        if mesh.is_dir():
+            raise UserError(f"objects_file={path}: entry {i} ({e['name']}): mesh_path {e['mesh_path']} is a "
+                            f"folder, not a mesh file")
         if not mesh.is_file():
             raise UserError(f"objects_file={path}: entry {i} ({e['name']}): no mesh file {e['mesh_path']} "
                             f"(relative paths are read from {folder})")
-        out.append({"name": str(e["name"]), "mesh_path": str(mesh.resolve()), "scale": float(scale)})
+        name = str(e["name"])
+        if name in first_of:
+            # Tables, the metrics and the summary tell objects apart by name.
+            raise InputError(f"objects_file={path}: entries {first_of[name]} and {i} are both named {name!r}; "
+                             f"give each object its own name")
+        first_of[name] = i
+        out.append({"name": name, "mesh_path": str(mesh.resolve()), "scale": float(scale)})
     return out
 
 
@@ -91,6 +102,9 @@ def object_entries(cfg: DictConfig) -> tuple[list[dict], object]:
         return entries[: cfg.max_objects] if cfg.max_objects else entries, None
     if cfg.object is not None:
         path = Path(str(cfg.object)).expanduser()
+        if path.is_dir():
+            raise UserError(f"object={path}: is a folder, not a mesh file; give one mesh, or several as "
+                            f"objects_file=LIST.json")
         if not path.is_file():
             raise UserError(f"object={path}: no such mesh file")
         scale = cfg.object_scale

@@ -92,7 +92,8 @@ def output_paths(cfg: DictConfig, inputs: list[str]) -> dict[str, Path | None]:
 
     Raises:
         UserError: a path that is a directory, under a file, an input, one of the other
-            outputs, or an `out` ending in `.json`.
+            outputs, an `out` ending in `.json` or in anything but `.pt`, or a `rerun` not
+            ending in `.rrd`.
     """
     out = Path(str(cfg.out)).expanduser()
     if out.suffix.lower() == ".json":
@@ -116,4 +117,17 @@ def output_paths(cfg: DictConfig, inputs: list[str]) -> dict[str, Path | None]:
             if other is not None and rerun.absolute() == other.absolute():
                 raise UserError(f"rerun={rerun}: is also {what} of out={out}; give the trajectories their own "
                                 f"file, e.g. rerun={out.with_suffix('.rrd')}")
+    # What is written is a torch file and a rerun recording, whatever the name says: a
+    # grasp file named o.stl would pass for a mesh, and `rerun r.txt` plays nothing.
+    _check_suffix(out, "out", ".pt", "a grasp file (a torch file)")
+    if rerun is not None:
+        _check_suffix(rerun, "rerun", ".rrd", "a rerun recording")
     return paths
+
+
+def _check_suffix(path: Path, option: str, suffix: str, what: str) -> None:
+    """`path` ends in `suffix` (any case), else a UserError naming the option and the suffix."""
+    if path.suffix.lower() != suffix:
+        given = f", not {path.suffix}" if path.suffix else ""
+        raise UserError(f"{option}={path}: {what} must end in {suffix}{given}; use e.g. "
+                        f"{option}={path.with_suffix(suffix)}")

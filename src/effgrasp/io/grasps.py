@@ -7,8 +7,8 @@ A grasp file is a `torch.save`d dict (format "effgrasp.grasps/1"):
 - ``object_index``: (N,) int64 into ``objects``
 - ``objects``: list of dicts, each ``{"name", "mesh_path", "scale", "mesh_sha256"}`` or, for
   procedural shapes, ``{"name", "recipe": {"family", "seed"}, "scale"}``; ``mesh_sha256``
-  (written by `save_grasps`, optional) pins the mesh file: `load_object` refuses a file
-  that has changed since
+  (written by `save_grasps`, optional; `mesh_digest`) pins the mesh file, with a .gltf's
+  external buffers: `load_object` refuses a file that has changed since
 - ``hand``: the hand description, e.g. ``{"name": "shadowhand_gymnasium_robotics",
   "mjcf": "<path>"}``
 - ``meta``: sampler settings and anything else (JSON-like values)
@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import hashlib
 import io
+import logging
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -40,6 +42,8 @@ __all__ = [
     "save_grasps",
     "validate_grasps",
 ]
+
+log = logging.getLogger(__name__)
 
 FORMAT = "effgrasp.grasps/1"
 STATE_DIM = 33
@@ -103,9 +107,58 @@ def _object_entry(obj: Any, i: int) -> dict:
 
 
 def mesh_digest(path: str | os.PathLike[str]) -> str:
-    """SHA-256 (hex) of a mesh file's bytes: pins the object a grasp file's grasps were made for."""
-    with open(path, "rb") as handle:
-        return hashlib.file_digest(handle, "sha256").hexdigest()
+    """SHA-256 (hex) that pins the object a grasp file's grasps were made for.
+
+    The digest of the file's bytes; for a .gltf that keeps its geometry in external
+    buffers (`"buffers": [{"uri": "mesh.bin"}]`, read beside it), of the file's bytes
+    followed by each such buffer's SHA-256, in the file's order, so that rewriting a
+    buffer changes it too. Images do not change the shape and are left out, as are an
+    OBJ's .mtl; every other file (a .gltf with embedded buffers included) has the digest
+    of its bytes alone, as before.
+
+    Raises:
+        MeshError: a .gltf that is not JSON or names a buffer that is not there.
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    digest = hashlib.sha256(data)
+    if path.suffix.lower() == ".gltf":
+        for buffer in _gltf_buffers(path, data):
+            digest.update(hashlib.sha256(buffer.read_bytes()).digest())
+    return digest.hexdigest()
+
+
+def _pin_holds(path: Path, pinned: str) -> bool:
+    """`path` is the mesh a grasp file pinned as `pinned` (its `mesh_sha256`)."""
+    if mesh_digest(path) == pinned:
+        return True
+    if path.suffix.lower() == ".gltf" and hashlib.sha256(path.read_bytes()).hexdigest() == pinned:
+        # Pinned before the digest covered a .gltf's buffers: the file itself is as it was.
+        log.warning("%s: pinned by an older effgrasp, by the .gltf's bytes alone: its external buffers, where the "
+                    "geometry lies, cannot be checked; sample again to pin them too", path)
+        return True
+    return False
+
+
+def _gltf_buffers(path: Path, data: bytes) -> list[Path]:
+    """The external buffer files a .gltf names (`data:` URIs are inside it), in its order."""
+    import json
+    from urllib.parse import unquote
+
+    try:
+        buffers = json.loads(data.decode("utf-8-sig")).get("buffers") or []
+    except (ValueError, AttributeError) as exc:  # not UTF-8 or not JSON (ValueErrors), or not a JSON object
+        raise MeshError(f"{path}: not a glTF file (its JSON could not be read: {' '.join(str(exc).split())})") from exc
+    files = []
+    for i, buffer in enumerate(buffers):
+        uri = buffer.get("uri") if isinstance(buffer, dict) else None
+        if not isinstance(uri, str) or uri.startswith("data:"):
+            continue
+        file = path.parent / unquote(uri)
+        if not file.is_file():
+            raise MeshError(f"{path}: buffer {i} ({uri}) is not there ({file}); a .gltf's geometry lies in it")
+        files.append(file)
+    return files
 
 
 def _cpu_tensor(x, np_dtype: type, dtype: torch.dtype) -> torch.Tensor:
@@ -245,19 +298,40 @@ def load_grasps(path: str | os.PathLike[str]) -> dict:
         ValueError: not a grasp file, or a field is malformed (the message names both).
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, not a grasp file (a .pt written by effgrasp-sample or "
+                         f"effgrasp-data export)")
     if not path.is_file():
         raise FileNotFoundError(f"grasp file {path} does not exist")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # pickle errors, truncated files, non-torch files
-        raise ValueError(
-            f"{path}: not a readable torch grasp file ({type(exc).__name__}: {exc})"
-        ) from exc
+        raise ValueError(f"{path}: not a grasp file: expected a torch file written by effgrasp-sample or "
+                         f"effgrasp-data export; {_unreadable(path, exc)}") from exc
     validate_grasps(data, str(path))
     data.setdefault("hand", default_hand())
     data.setdefault("meta", {})
     data["object_index"] = data["object_index"].to(torch.int64)
     return data
+
+
+def _unreadable(path: Path, exc: Exception) -> str:
+    """Why `torch.load(path, weights_only=True)` failed, in a clause: not a torch file at
+    all (a mesh, say), or what torch refused in one (without torch's advice to load it
+    with weights_only=False, which would run whatever code the file holds)."""
+    with open(path, "rb") as handle:
+        head = handle.read(4)
+    if not head.startswith((b"PK\x03\x04", b"\x80")):  # torch.save's zip, or its legacy pickle
+        from effgrasp.objects.loading import MESH_SUFFIXES
+
+        mesh = path.suffix.lower() in MESH_SUFFIXES
+        return "this is not a torch file" + (
+            f" (a {path.suffix} mesh? sample grasps for it with effgrasp-sample object={path})" if mesh else "")
+    detail = " ".join(str(exc).split())
+    refused = re.search(r"WeightsUnpickler error: (.*?)(?: Please use| Check the documentation|$)", detail)
+    if refused:
+        return f"torch refused what it holds ({refused.group(1).rstrip('. ')})"
+    return f"torch could not read it ({type(exc).__name__}: {detail.split('. ')[0].rstrip('.')})"  # a truncated file
 
 
 def load_object(entry: dict, **kwargs: Any):
@@ -274,14 +348,14 @@ def load_object(entry: dict, **kwargs: Any):
 
     scale = float(entry.get("scale", 1.0))
     if entry.get("mesh_path"):
-        pinned = entry.get("mesh_sha256")
-        if pinned and Path(entry["mesh_path"]).is_file() and mesh_digest(entry["mesh_path"]) != pinned:
+        mesh, pinned = Path(entry["mesh_path"]), entry.get("mesh_sha256")
+        if pinned and mesh.is_file() and not _pin_holds(mesh, pinned):
             # The grasps were made for the file as it was; on another object their verdicts
             # would be wrong without a sign of it.
-            raise MeshError(f"{entry['mesh_path']}: the mesh file has changed since the grasps of object "
-                            f"{entry['name']!r} were written (its SHA-256 differs from the grasp file's "
-                            f"mesh_sha256); sample again for the new mesh, or delete the entry's "
-                            f"'mesh_sha256' to use it anyway")
+            what = "the mesh file or a buffer it names has" if mesh.suffix.lower() == ".gltf" else "the mesh file has"
+            raise MeshError(f"{mesh}: {what} changed since the grasps of object {entry['name']!r} were written "
+                            f"(its SHA-256 differs from the grasp file's mesh_sha256); sample again for the new "
+                            f"mesh, or delete the entry's 'mesh_sha256' to use it anyway")
         return ObjectModel.from_file(
             entry["mesh_path"], scale=scale, name=entry["name"], **kwargs
         )

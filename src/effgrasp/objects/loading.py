@@ -35,9 +35,11 @@ def load_mesh(path: str | os.PathLike[str]) -> trimesh.Trimesh:
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        MeshError: an unknown suffix, an empty or unreadable file, or no triangles.
+        MeshError: a folder, an unknown suffix, an empty or unreadable file, or no triangles.
     """
     path = Path(path)
+    if path.is_dir():
+        raise MeshError(f"{path}: is a folder, not a mesh file; expected one of {', '.join(MESH_SUFFIXES)}")
     if not path.is_file():
         raise FileNotFoundError(f"mesh file not found: {path}")
     suffix = path.suffix.lower()

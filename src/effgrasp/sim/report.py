@@ -1,8 +1,11 @@
 """What `evaluate`'s results become: the per-grasp list, the summary table, the JSON file.
 
 `per_grasp_rows` is the `per_grasp` list of the metrics (file order, JSON-safe),
-`iter_rows` the table `effgrasp-eval` prints, `write_json` the metrics file. Torch-free,
-like `effgrasp.sim.evaluate`.
+`iter_rows` the table `effgrasp-eval` prints, `write_json` the metrics file. The
+effgrasp-sample summary shares the rest with effgrasp-eval's output: `sim_summary` (the
+figures it keeps), `engines_of` (whose verdicts they are), `pen_text` and `div_text`
+("-" where undefined) and `engine_rows` (each engine's line). Torch-free, like
+`effgrasp.sim.evaluate`.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["iter_rows", "per_grasp_rows", "write_json"]
+__all__ = ["div_text", "engine_rows", "engines_of", "iter_rows", "pen_text", "per_grasp_rows", "sim_summary",
+           "write_json"]
 
 
 def per_grasp_rows(rows: Sequence[dict], index: np.ndarray, objects: Sequence[dict]) -> list[dict]:
@@ -46,14 +50,65 @@ def _clean(result: dict) -> dict:
     return out
 
 
+def pen_text(value: float | None) -> str:
+    """Pen (mm) as the tables show it: "1.23", or "-" where no grasp's Pen could be computed."""
+    return "-" if value is None else f"{value:.2f}"
+
+
+def div_text(metrics: dict) -> str:
+    """Div (rad) of a metrics dict or row as the tables show it: "0.210", or "-" where undefined.
+
+    Div needs two Suc.6 grasps of one object; with none such (`div_objects` 0) the JSON's
+    0.0 is not a measured spread.
+    """
+    return f"{metrics['div']:.3f}" if metrics.get("div_objects", 1) else "-"
+
+
+def engines_of(metrics: dict) -> list[str]:
+    """The engines whose verdicts `metrics` holds, primary first (the one of `suc6`, `suc1`,
+    `valid`, `div` and `errors`): those of its `engines`, else those its `engine` runs."""
+    names = list(metrics.get("engines") or ())
+    if not names:
+        from effgrasp.sim.engines import engine_names
+
+        names = list(engine_names(metrics.get("engine", "pybullet")))
+    return names
+
+
+def engine_rows(metrics: dict) -> list[str]:
+    """With more than one engine, a line an engine: its Suc.6, Suc.1, valid and (where the
+    dict has them: a summary need not) errors."""
+    names = engines_of(metrics)
+    if len(names) < 2:
+        return []
+    return [f"  {name:<9} Suc.6 {metrics[f'suc6_{name}']:5.1f} %  Suc.1 {metrics[f'suc1_{name}']:5.1f} %  "
+            f"valid {metrics[f'valid_{name}']:5.1f} %"
+            + (f"  errors {metrics[f'errors_{name}']}" if f"errors_{name}" in metrics else "")
+            for name in names]
+
+
+def sim_summary(metrics: dict) -> dict:
+    """The figures of `evaluate`'s metrics that a run's summary keeps (effgrasp-sample's `sim`).
+
+    Returns:
+        `n`, `engine`, `engines` (names, primary first), `pen_mm`, `valid_pen_mm`, the
+        primary engine's `suc6`, `suc1`, `valid`, `div`, `div_objects`, `errors`, each
+        engine's `*_<engine>` with several, and `agreement` (Suc.6, percent) with two.
+    """
+    keep = ("suc6", "suc1", "valid", "div", "errors")
+    out = {k: metrics[k] for k in metrics if k.split("_")[0] in keep or k in ("pen_mm", "n", "engine")}
+    out["engines"] = engines_of(metrics)
+    if "agreement" in metrics:
+        out["agreement"] = metrics["agreement"]["agreement"]
+    return out
+
+
 def _mm(value: float | None) -> str:
-    return f"{value:>8.2f}" if value is not None else f"{'-':>8}"
+    return f"{pen_text(value):>8}"
 
 
 def _div(row: dict) -> str:
-    # Div needs two Suc.6 grasps of one object; with none such the JSON's 0.0 is not a
-    # measured spread, so the table shows "-" as it does for an unknown Pen.
-    return f"{row['div']:>8.3f}" if row.get("div_objects", 1) else f"{'-':>8}"
+    return f"{div_text(row):>8}"
 
 
 def iter_rows(metrics: dict) -> Iterable[str]:
