@@ -207,6 +207,15 @@ def test_open_tube_gets_an_inside_from_the_winding_number() -> None:
     assert d[0] < -0.015 and d[1] < -0.015 and d[2] > 0.009
 
 
+
+@pytest.mark.parametrize("family", objects.SHAPE_FAMILIES)
+def test_grids_of_the_procedural_shapes_see_their_inside(family: str) -> None:
+    # Mugs with 5-8 mm walls and tori included: no thin-object warning (missed_interior).
+    for seed in range(3):
+        obj = objects.make_object(family, seed, n_points=64, disk_cache=False)
+        assert obj.check_sdf_grid() is None, obj.repair["sdf_warning"]
+
+
 def test_bad_arguments_raise() -> None:
     box = trimesh.creation.box(extents=[0.05, 0.04, 0.03])
     with pytest.raises(ValueError, match="scale"):

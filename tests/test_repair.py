@@ -228,6 +228,103 @@ def test_overlapping_components_are_united() -> None:
     np.testing.assert_allclose(exact_signed_distance(obj.mesh, pts[out]), truth[out], atol=1e-6)
 
 
+
+def test_parts_a_float_rounding_apart_are_united() -> None:
+    # A box with a ball centred on its top face: the ball's equator vertices lie on the
+    # face, and 1e-9 m below it once a GLB's float32 (or an OFF's digits) rounds them.
+    # The union then has ~1e-9 m edges; merging their ends broke it, and the
+    # overlapping mesh was kept as "closed" (362 cm^3, +20 mm at the box's centre).
+    box = trimesh.creation.box(extents=[0.05, 0.05, 0.1])
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    ball.apply_translation([0.0, 0.0, 0.05])
+    equator = np.abs(ball.vertices[:, 2] - 0.05) < 1e-12
+    assert equator.sum() >= 8
+    vertices = ball.vertices.copy()
+    vertices[equator, 2] -= 1e-9
+    both = trimesh.util.concatenate([box, trimesh.Trimesh(vertices, ball.faces, process=False)])
+    obj = _model(both, "rounded")
+    exact = _model(trimesh.util.concatenate([box, ball]), "exact")
+    assert obj.repair["status"] == "merged" and obj.repair["steps"] == ["united overlapping parts"]
+    assert obj.volume == pytest.approx(exact.volume, rel=1e-6) and obj.volume < box.volume + ball.volume - 1e-5
+    assert obj.mesh.is_watertight and obj.mesh.is_winding_consistent
+    inside = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.04], [0.0, 0.0, 0.06], [0.02, 0.02, 0.045]])
+    assert (exact_signed_distance(obj.mesh, inside) < 0).all()
+    assert obj.sdf(torch.zeros(1, 3)).item() == pytest.approx(-0.024, abs=1e-3)
+
+
+def test_a_union_that_is_not_a_solid_goes_to_the_remesh(monkeypatch: pytest.MonkeyPatch) -> None:
+    import effgrasp.objects.repair as repair
+
+    box = trimesh.creation.box(extents=[0.06, 0.04, 0.04])
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.025)
+    ball.apply_translation([0.03, 0.0, 0.0])
+    broken = trimesh.Trimesh(box.vertices, box.faces[1:], process=False)  # a union with a hole
+    monkeypatch.setattr(repair, "union_parts", lambda mesh: broken)
+    obj = _model(trimesh.util.concatenate([box, ball]), "pair")
+    assert obj.repair["status"] == "remeshed" and "union" in obj.repair["reason"]
+    assert exact_signed_distance(obj.mesh, np.array([[0.028, 0.0, 0.0]]))[0] < 0  # the overlap is inside
+
+
+def _can(outer_radius: float = 0.04, height: float = 0.1, wall: float = 0.002) -> tuple[trimesh.Trimesh, ...]:
+    """A sealed can with `wall`-thick walls: its outer shell, its inner shell (facing
+    inward), and the two as one mesh."""
+    outer = trimesh.creation.cylinder(radius=outer_radius, height=height, sections=64)
+    inner = trimesh.creation.cylinder(radius=outer_radius - wall, height=height - 2 * wall, sections=64)
+    inner.invert()
+    return outer, inner, trimesh.util.concatenate([outer, inner])
+
+
+def test_a_hollow_solid_keeps_its_cavity() -> None:
+    outer, inner, can = _can()
+    assert can.is_watertight and can.is_winding_consistent and can.volume > 0
+    obj = _model(can, "can")
+    # It was "merged: united overlapping parts", 501.8 cm^3, -38 mm in the cavity.
+    assert obj.repair["status"] == "closed" and obj.repair["steps"] == []
+    assert obj.volume == pytest.approx(outer.volume + inner.volume, rel=1e-9)  # inner.volume < 0
+    np.testing.assert_array_equal(obj.mesh.faces, can.faces)
+    wall, cavity = np.array([[0.039, 0.0, 0.0], [0.0, 0.0, 0.049]]), np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.03]])
+    assert (exact_signed_distance(obj.mesh, wall) < 0).all()
+    np.testing.assert_allclose(exact_signed_distance(obj.mesh, cavity), [0.038, 0.008], atol=2e-4)
+    assert obj.sdf(torch.as_tensor(cavity, dtype=torch.float32)).min().item() > 0.005
+
+
+
+def test_the_remesh_keeps_a_cavity() -> None:
+    # A sealed can with 5 mm walls and a hole in its outer shell (its inner shell intact):
+    # remeshed. The level set's inner shell faces into the cavity; it was turned outward,
+    # which counted the cavity's volume twice (845 cm^3 for this 156 cm^3 can).
+    outer, inner, can = _can(wall=0.005)
+    lid = (can.face_normals[:, 2] > 0.9) & (can.triangles_center[:, 2] > 0.049) & (can.triangles_center[:, 0] > 0.02)
+    assert 0 < lid.sum() < 20  # a sector of the lid
+    holed = trimesh.Trimesh(can.vertices, can.faces[~lid], process=False)
+    obj = _model(holed, "holed_can")
+    assert obj.repair["status"] == "remeshed"
+    assert obj.volume == pytest.approx(outer.volume + inner.volume, rel=0.05)
+    d = exact_signed_distance(obj.mesh, np.array([[0.0, 0.0, 0.0], [0.0375, 0.0, 0.0], [0.0, 0.0, -0.0475]]))
+    assert d[0] > 0.03 and d[1] < 0 and d[2] < 0  # the cavity; the side wall and the bottom
+
+
+def test_a_ball_in_a_cavity_and_crossing_shells() -> None:
+    outer, inner, can = _can()
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.02)
+    # A ball loose in the cavity: three nested shells, winding number 0 or 1 everywhere.
+    rattle = _model(trimesh.util.concatenate([can, ball]), "rattle")
+    assert rattle.repair["status"] == "closed"
+    assert rattle.volume == pytest.approx(outer.volume + inner.volume + ball.volume, rel=1e-9)
+    # A ball through the wall as well: no union keeps the cavity; the winding number does.
+    ball.apply_translation([0.04, 0.0, 0.0])
+    crossing = _model(trimesh.util.concatenate([can, ball]), "crossing")
+    assert crossing.repair["status"] == "remeshed" and "cavities" in crossing.repair["reason"]
+    d = exact_signed_distance(crossing.mesh, np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.039, 0.0, 0.03]]))
+    assert d[0] > 0.02 and d[1] < 0 and d[2] < 0  # the cavity, the ball outside the can, the wall
+    # An inverted part outside every other is a flipped part, made to face out as before.
+    flipped = ball.copy()
+    flipped.apply_translation([0.1, 0.0, 0.0])
+    flipped.invert()
+    fixed = _model(trimesh.util.concatenate([outer, flipped]), "flipped_part")
+    assert fixed.volume == pytest.approx(outer.volume - flipped.volume, rel=1e-9)
+
+
 def test_disjoint_components_are_all_kept() -> None:
     a = trimesh.creation.box(extents=[0.03, 0.03, 0.03])
     b = a.copy()
@@ -266,6 +363,25 @@ def test_open_curved_sheet_becomes_a_thin_shell() -> None:
     assert result.report["status"] == "remeshed" and thickness < 3 * SETTINGS.spacing_m
 
 
+
+def test_open_half_cylinder_becomes_a_crescent() -> None:
+    # Half a cylinder's wall (r = 4 cm, 10 cm tall, no thickness): far from a thin shell,
+    # the winding number passes 0.5 in a crescent on the concave side, thickest (~25 mm)
+    # midway along the arc and thinning towards its edges and ends (docs/objects.md).
+    tube = trimesh.creation.cylinder(radius=0.04, height=0.1, sections=64)
+    side = (np.abs(tube.face_normals[:, 2]) < 0.5) & (tube.triangles_center[:, 0] > 0.004)
+    result = repair_mesh(trimesh.Trimesh(tube.vertices, tube.faces[side], process=False), "strip", SETTINGS)
+    assert result.report["status"] == "remeshed" and 100e-6 < result.mesh.volume < 140e-6
+
+    def depth_mm(z: float, angle_deg: float) -> float:
+        r = np.linspace(0.0, 0.045, 451)
+        ray = np.stack([r * np.cos(np.radians(angle_deg)), r * np.sin(np.radians(angle_deg)), np.full_like(r, z)], 1)
+        inside = r[exact_signed_distance(result.mesh, ray) < 0]
+        return 1000.0 * (inside.max() - inside.min()) if inside.size else 0.0
+
+    assert 20 < depth_mm(0.0, 0.0) < 30 and depth_mm(0.0, 80.0) < 6 and depth_mm(0.048, 0.0) < 4
+
+
 @pytest.mark.parametrize("name, content, match", [
     ("empty.obj", b"", "empty"),
     ("cloud.xyz", b"0 0 0\n", "unknown mesh format"),
@@ -286,6 +402,31 @@ def test_check_mesh_reports_and_writes_the_proxy(tmp_path: Path, pybullet_mug: O
     assert trimesh.load(out, force="mesh").is_watertight
     text = "\n".join(format_check(info))
     assert "remeshed" in text and "Hausdorff" in text and "12.2 cm" in text
+
+
+
+def test_check_mesh_prints_a_grid_that_misses_a_plate(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    path = tmp_path / "plate.obj"
+    trimesh.creation.box(extents=[0.1, 0.1, 0.0005]).export(path)
+    with caplog.at_level(logging.WARNING):
+        info = check_mesh(path, cache_dir=tmp_path / "cache")
+    text = "\n".join(format_check(info))
+    assert info["sdf"]["resolution"] == [64, 64, 64] and "sdf       64 x 64 x 64 nodes" in text
+    assert text.count("WARNING") == 1 and "plate.obj: its SDF grid" in text and "sdf_resolution" in text
+    assert "SDF grid" not in caplog.text  # printed once, as the size warning is
+
+
+@pytest.mark.parametrize("name", ["duck", "teddy", "soccerball", "bunny"])
+def test_grids_of_pybullet_meshes_see_their_inside(name: str) -> None:
+    from effgrasp.study.objects import REAL_MESHES
+
+    rel, scale = next((rel, scale) for n, rel, scale in REAL_MESHES if n == name)
+    obj = ObjectModel.from_file(DATA / rel, scale=scale, n_points=64, disk_cache=False)
+    assert obj.check_sdf_grid() is None, obj.repair["sdf_warning"]
+
+
+def test_grid_of_the_pybullet_mug_sees_its_inside(pybullet_mug: ObjectModel) -> None:
+    assert pybullet_mug.check_sdf_grid() is None
 
 
 @pytest.mark.slow

@@ -1,6 +1,9 @@
-"""SDF grid: closed forms (sphere, box), the outside-the-box branch, gradients, caching."""
+"""SDF grid: closed forms (sphere, box), the outside-the-box branch, gradients, caching,
+and the warning for a grid that misses a thin object's inside."""
 
 from __future__ import annotations
+
+import logging
 
 import numpy as np
 import pytest
@@ -225,3 +228,38 @@ def test_grid_error_bound_against_exact_distances(sphere: ObjectModel) -> None:
     p = points_in_box(grid.lower, grid.upper, 5_000)
     exact = torch.from_numpy(exact_signed_distance(sphere.mesh, p.double().numpy())).float()
     assert float((sphere.sdf(p) - exact).abs().max()) <= grid_error(sphere) + 1e-6
+
+
+def test_a_grid_that_misses_a_thin_plate_warns_once(tmp_path, caplog: pytest.LogCaptureFixture) -> None:
+    # A closed 10 x 10 cm plate 0.5 mm thick: no node of the 64^3 grid (spacing 2.5 mm
+    # across, 0.96 mm through) lies inside it, so the field is positive all through it
+    # and the penetration energy is blind to a hand cutting through it.
+    plate = trimesh.creation.box(extents=[0.1, 0.1, 0.0005])
+    centre = torch.zeros(1, 3)
+    for attempt in range(2):  # built, then read from the disk cache: checked both times
+        obj = ObjectModel.from_trimesh(plate, "plate", n_points=256, cache_dir=tmp_path)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="effgrasp.objects.model"):
+            assert obj.sdf(centre).item() > 0
+            obj.sdf(centre)
+            obj.translated([0.01, 0.0, 0.0]).sdf(centre)
+        messages = [r.getMessage() for r in caplog.records]
+        assert len(messages) == 1, messages
+        assert messages[0].startswith("plate: its SDF grid (64 x 64 x 64 nodes") and "sdf_resolution" in messages[0]
+        assert " 0% of its volume" in messages[0] and obj.repair["sdf_warning"] == messages[0]
+    # What the message says to do: more nodes through the plate.
+    finer = ObjectModel.from_trimesh(plate, "plate", n_points=256, disk_cache=False, sdf_resolution=(64, 64, 256))
+    assert finer.check_sdf_grid() is None and finer.repair["sdf_warning"] is None
+    assert finer.sdf(centre).item() < 0
+
+
+def test_missed_interior_is_quiet_for_walls_the_grid_resolves(box: ObjectModel) -> None:
+    from effgrasp.objects.sdf import missed_interior
+
+    assert missed_interior(box.sdf_grid, box.mesh, "box") is None
+    # A sealed can with 2 mm walls at ~2.5 mm spacing: nodes still fall in its walls.
+    outer = trimesh.creation.cylinder(radius=0.04, height=0.1, sections=64)
+    inner = trimesh.creation.cylinder(radius=0.038, height=0.096, sections=64)
+    inner.invert()
+    can = ObjectModel.from_trimesh(trimesh.util.concatenate([outer, inner]), "can", n_points=256, disk_cache=False)
+    assert can.check_sdf_grid() is None

@@ -56,8 +56,9 @@ def check_mesh(
 
     Returns:
         JSON-safe dict: ``path``, ``scale``, ``source`` (faces, vertices, extents_m,
-        closed as given), ``proxy`` (faces, extents_m, volume_cm3), ``repair`` (the
-        report: status, steps, reason, spacing_mm, hausdorff_mm, ...) and ``out``.
+        closed as given), ``proxy`` (faces, extents_m, volume_cm3), ``sdf`` (the SDF
+        grid's resolution and spacing_mm), ``repair`` (the report: status, steps,
+        reason, spacing_mm, hausdorff_mm, size_warning, sdf_warning, ...) and ``out``.
 
     Raises:
         FileNotFoundError, MeshError: as :meth:`ObjectModel.from_file`.
@@ -77,6 +78,7 @@ def check_mesh(
     extent = float(np.max(obj.mesh.extents))
     obj.repair["size_warning"] = check_extent(extent, str(path), scale, size_check, option="--scale ",
                                               log_warning=False)
+    obj.check_sdf_grid(log_warning=False)  # printed below, as the size warning is
     source = obj.display_mesh
     info = {
         "path": str(path),
@@ -92,6 +94,8 @@ def check_mesh(
             "extents_m": np.asarray(obj.mesh.extents, dtype=float).round(6).tolist(),
             "volume_cm3": float(obj.volume) * 1e6,
         },
+        "sdf": {"resolution": list(obj.sdf_grid.resolution),
+                "spacing_mm": (1000 * obj.sdf_grid.spacing).round(3).tolist()},
         "repair": dict(obj.repair),
         "out": None,
     }
@@ -133,6 +137,12 @@ def format_check(info: dict) -> list[str]:
         lines.append(f"grid      winding-number grid spacing {r['spacing_mm']:.2f} mm")
     lines.append(f"size      largest extent {100 * r['extent_m']:.1f} cm"
                  + (f"  WARNING: {r['size_warning']}" if r.get("size_warning") else ""))
+    if info.get("sdf"):
+        sdf = info["sdf"]
+        lines.append(f"sdf       {' x '.join(map(str, sdf['resolution']))} nodes, spacing "
+                     f"{' x '.join(f'{h:.2f}' for h in sdf['spacing_mm'])} mm")
+        if r.get("sdf_warning"):
+            lines.append(f"          WARNING: {r['sdf_warning']}")
     lines.append(f"time      {r['seconds']:.2f} s" + (" (cached proxy)" if r.get("cached") else ""))
     if info.get("out"):
         lines.append(f"wrote     {info['out']}")

@@ -4,9 +4,10 @@
 :func:`clean_mesh` merges vertices *by position* (OBJ files split a vertex at every UV
 seam and normal crease) and drops degenerate and duplicate faces; :func:`check_not_flat`
 refuses a mesh in one plane or line before any work; :func:`is_solid` is the test every
-proxy passes (watertight, winding-consistent, positive volume); :func:`union_parts`
-unites a closed mesh's overlapping bodies with manifold3d (an exact boolean on closed
-2-manifolds), so that a point inside any part is inside.
+proxy passes (watertight, winding-consistent, positive volume); :func:`inward_shells`
+tells a valid hollow solid (a sealed can: its inner shell faces inward) from parts to
+unite; :func:`union_parts` unites a closed mesh's overlapping bodies with manifold3d (an
+exact boolean on closed 2-manifolds), so that a point inside any part is inside.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import trimesh
 
 from effgrasp.errors import MeshError
 
-__all__ = ["check_not_flat", "clean_mesh", "is_solid", "open_edges", "union_parts"]
+__all__ = ["check_not_flat", "clean_mesh", "inward_shells", "is_solid", "open_edges", "union_parts"]
 
 
 def open_edges(mesh: trimesh.Trimesh) -> int:
@@ -85,8 +86,88 @@ def is_solid(mesh: trimesh.Trimesh) -> bool:
     return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
 
 
+def _solids(bodies: list[trimesh.Trimesh]) -> list:
+    """Each closed body as a manifold3d Manifold, wound outward whatever its own orientation.
+
+    Raises:
+        ValueError: a body is not a closed 2-manifold.
+    """
+    import manifold3d as m3
+
+    solids = []
+    for body in bodies:
+        faces = np.asarray(body.faces)
+        if body.volume < 0:
+            faces = faces[:, ::-1]
+        solid = m3.Manifold(m3.Mesh64(vert_properties=np.asarray(body.vertices, dtype=np.float64),
+                                      tri_verts=np.ascontiguousarray(faces, dtype=np.uint64)))
+        if solid.status() != m3.Error.NoError or solid.is_empty():
+            raise ValueError("a part is not a closed 2-manifold")
+        solids.append(solid)
+    return solids
+
+
+def inward_shells(mesh: trimesh.Trimesh) -> tuple[int, bool]:
+    """How many of a closed, consistently wound mesh's shells are cavities, and whether
+    the mesh is a valid solid as it is.
+
+    A shell wound inward (negative volume) inside another shell is a cavity: a hollow
+    can is an outer shell facing out and an inner one facing in. The mesh is a valid
+    solid as it is when its winding number is 0 or 1 everywhere: no two shells cross,
+    and each shell separates a region of winding number 0 from one of 1 (an inward shell
+    lies in material, an outward one in empty space). ``fix_normals(multibody=True)``
+    would turn the cavities outward, and the union of the parts would then fill them.
+
+    Args:
+        mesh: watertight, winding-consistent mesh.
+
+    Returns:
+        (cavities, valid): the number of inward shells that lie inside another shell
+        (0 when no shell faces inward; then nothing is computed), and whether the
+        winding number is 0 or 1 everywhere (decided from exact manifold3d
+        intersections of the shells, pair by pair).
+
+    Raises:
+        ValueError: a shell is not a closed 2-manifold.
+    """
+    shells = mesh.split(only_watertight=False)
+    signs = np.array([1 if s.volume > 0 else -1 for s in shells])
+    if len(shells) < 2 or (signs > 0).all():
+        return 0, bool((signs > 0).all())
+    solids = _solids(shells)
+    volumes = np.array([s.volume() for s in solids])
+    bounds = np.array([s.bounds for s in shells])  # (k, 2, 3)
+    inside = np.zeros((len(shells), len(shells)), dtype=bool)  # inside[i, j]: shell i lies in shell j
+    crossing = False
+    for i in range(len(shells)):
+        for j in range(i + 1, len(shells)):
+            if (bounds[i, 0] > bounds[j, 1]).any() or (bounds[j, 0] > bounds[i, 1]).any():
+                continue  # boxes apart: disjoint
+            common = (solids[i] ^ solids[j]).volume()
+            tolerance = 1e-6 * min(volumes[i], volumes[j])
+            if common <= tolerance:
+                continue
+            if common < min(volumes[i], volumes[j]) - tolerance:
+                crossing = True
+            elif volumes[i] < volumes[j]:
+                inside[i, j] = True
+            else:
+                inside[j, i] = True
+    cavities = int(((signs < 0) & inside.any(axis=1)).sum())
+    outside_winding = inside.astype(np.int64) @ signs  # winding number just outside each shell
+    binary = ((outside_winding == 0) & (signs > 0)) | ((outside_winding == 1) & (signs < 0))
+    return cavities, bool(not crossing and binary.all())
+
+
 def union_parts(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
     """The union of a closed mesh's bodies, or None when they do not overlap.
+
+    The union is manifold3d's mesh with its coincident vertices merged (trimesh's
+    ``process=True``, 1e-8 m) where that leaves it a closed solid, else as manifold3d
+    made it: where one part's vertex lies within float rounding of another's face (a
+    GLB's float32 or an OFF's digits leave parts ~1e-9 m apart where an OBJ's 8
+    decimals make them meet), the union has edges ~1e-9 m long, and merging their ends
+    makes its edges non-manifold.
 
     Raises:
         ValueError: a body is not a closed 2-manifold.
@@ -96,15 +177,10 @@ def union_parts(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
     bodies = mesh.split(only_watertight=False)
     if len(bodies) < 2:
         return None
-    solids = [
-        m3.Manifold(m3.Mesh64(vert_properties=np.asarray(b.vertices, dtype=np.float64),
-                              tri_verts=np.asarray(b.faces, dtype=np.uint64)))
-        for b in bodies
-    ]
-    if any(s.status() != m3.Error.NoError or s.is_empty() for s in solids):
-        raise ValueError("a part is not a closed 2-manifold")
-    union = m3.Manifold.batch_boolean(solids, m3.OpType.Add)
+    union = m3.Manifold.batch_boolean(_solids(bodies), m3.OpType.Add)
     if union.volume() >= (1.0 - 1e-6) * sum(b.volume for b in bodies):
         return None  # disjoint (or nested-free) parts: the mesh is fine as it is
     out = union.to_mesh64()
-    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=True)
+    vertices, faces = np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts)
+    merged = trimesh.Trimesh(vertices, faces, process=True)
+    return merged if is_solid(merged) else trimesh.Trimesh(vertices, faces, process=False)

@@ -14,7 +14,7 @@ import trimesh
 from effgrasp.errors import ConfigError, MeshError
 from effgrasp.objects.loading import load_mesh
 from effgrasp.objects.repair import RepairSettings, repair_mesh
-from effgrasp.objects.sdf import SDFGrid, check_points, default_cache_dir
+from effgrasp.objects.sdf import SDFGrid, check_points, default_cache_dir, missed_interior
 from effgrasp.objects.surface import nearest_points, sample_surface
 from effgrasp.objects.units import check_extent
 
@@ -41,8 +41,9 @@ class ObjectModel:
         display_mesh: the scaled source mesh, unrepaired (UVs and parts as given).
         repair: JSON-safe report of what was done to get ``mesh`` (``status`` "closed",
             "merged" or "remeshed", ``steps``, ``hausdorff_mm``, ...; see
-            :class:`effgrasp.objects.repair.RepairResult`), plus ``extent_m`` and
-            ``size_warning``.
+            :class:`effgrasp.objects.repair.RepairResult`), plus ``extent_m``,
+            ``size_warning`` and, once the SDF grid is built, ``sdf_warning``
+            (:meth:`check_sdf_grid`).
         scale: factor applied to the source mesh's vertices.
         mesh_path: the source file, or None for meshes built in memory.
         points: (N, 3) surface points sampled uniformly by area, the same for the same
@@ -241,13 +242,35 @@ class ObjectModel:
     # -- distances -----------------------------------------------------------------
     @property
     def sdf_grid(self) -> SDFGrid:
-        """The SDF grid, built (or read from the disk cache) on first access."""
+        """The SDF grid, built (or read from the disk cache) on first access; a grid that
+        misses the object's inside logs a warning then (see :meth:`check_sdf_grid`)."""
+        if self._sdf_grid is None:
+            self.check_sdf_grid()
+        return self._sdf_grid
+
+    def check_sdf_grid(self, log_warning: bool = True) -> str | None:
+        """Build the SDF grid if it is not yet, and say whether it misses the object's inside.
+
+        A part thinner than the node spacing (a plate) can have no node inside it, and the
+        penetration energy is then blind to it (:func:`effgrasp.objects.sdf.missed_interior`).
+        The message is kept as ``repair["sdf_warning"]`` and logged once, when the grid is built.
+
+        Args:
+            log_warning: False builds the grid without logging, for a caller that prints
+                the message itself (effgrasp-data mesh's report).
+
+        Returns:
+            The warning, or None when the grid sees the object's inside.
+        """
         if self._sdf_grid is None:
             directory = (self.cache_dir or default_cache_dir()) if self.disk_cache else None
-            self._sdf_grid = SDFGrid.from_mesh(
-                self.mesh, resolution=self.sdf_resolution, margin=self.sdf_margin, cache_dir=directory
-            )
-        return self._sdf_grid
+            grid = SDFGrid.from_mesh(self.mesh, resolution=self.sdf_resolution, margin=self.sdf_margin,
+                                     cache_dir=directory)
+            self.repair["sdf_warning"] = missed_interior(grid, self.mesh, str(self.mesh_path or self.name))
+            if self.repair["sdf_warning"] and log_warning:
+                log.warning("%s", self.repair["sdf_warning"])
+            self._sdf_grid = grid
+        return self.repair.get("sdf_warning")
 
     def sdf(self, points: torch.Tensor) -> torch.Tensor:
         """Signed distance to the surface, negative inside (see :mod:`effgrasp.objects.sdf`).

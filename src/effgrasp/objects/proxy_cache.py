@@ -30,8 +30,10 @@ __all__ = ["PROXY_FORMAT", "cache_key", "read_cached", "write_cached"]
 # Under the repair's name (where this was written first): one logger for the whole repair.
 log = logging.getLogger("effgrasp.objects.repair")
 
-# Bump when a cached proxy of the same key would come out differently.
-PROXY_FORMAT = 2
+# Bump when a cached proxy of the same key would come out differently. 3: cavities are
+# kept (a hollow solid as it is, no longer its filled union; a remesh's inner shells no
+# longer turned outward), and unions that vertex merging broke are kept as united.
+PROXY_FORMAT = 3
 
 
 def cache_key(mesh: trimesh.Trimesh, settings: RepairSettings) -> str:

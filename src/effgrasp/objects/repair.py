@@ -10,20 +10,26 @@ The ladder, cheapest first:
 
 ``closed``
     The mesh is watertight as given: only the winding is made consistent and outward
-    (``trimesh.repair.fix_normals``), as every mesh always got. Nothing else changes.
+    (``trimesh.repair.fix_normals``), as every mesh always got. Nothing else changes. A
+    valid solid with cavities (consistently wound, its winding number 0 or 1 everywhere:
+    a sealed can whose inner shell faces inward) is kept exactly as it is.
 ``merged``
     It closes once vertices are merged *by position* (OBJ files split a vertex at every
     UV seam and normal crease, and ``merge_vertices()`` with its defaults keeps those
     splits), degenerate and duplicate faces are dropped, triangle and quad holes are
     filled and the winding is fixed; or it
     is closed but made of overlapping parts, which are united with manifold3d (an exact
-    boolean on closed 2-manifolds), so that a point inside any part is inside.
+    boolean on closed 2-manifolds), so that a point inside any part is inside. A union
+    that does not come out a closed solid goes to the remesh, never back to the
+    overlapping parts (whose overlap would read as outside).
 ``remeshed``
-    Anything else (holes, non-manifold edges, a mesh of more than ``max_faces`` faces):
+    Anything else (holes, non-manifold edges, a mesh of more than ``max_faces`` faces,
+    cavities in shells that also cross):
     the generalized winding number of the merged surface (libigl's fast winding number,
     Barnes-Hut on the triangle soup; Jacobson et al. 2013, Barill et al. 2018) is taken
     on a regular grid, its 0.5 level set is extracted by marching cubes (libigl) and
-    the result is decimated (libigl, edge collapses) to at most ``target_faces`` faces.
+    the result is decimated (libigl, edge collapses) to at most ``target_faces`` faces;
+    cavities of the level set (winding number below 0.5 inside the solid) are kept.
     The winding number is what makes open meshes have an inside: a cup without its
     bottom still encloses its wall, a box with a missing face is still a box. Grid
     spacing: the finer of 1 mm and 1/128 of the largest extent, made coarser only where
@@ -58,7 +64,14 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from effgrasp.objects.cleaning import check_not_flat, clean_mesh, is_solid, open_edges, union_parts
+from effgrasp.objects.cleaning import (
+    check_not_flat,
+    clean_mesh,
+    inward_shells,
+    is_solid,
+    open_edges,
+    union_parts,
+)
 from effgrasp.objects.proxy_cache import cache_key, read_cached, write_cached
 from effgrasp.objects.winding import winding_number_proxy
 
@@ -180,6 +193,47 @@ def surface_distances_mm(
     }
 
 
+def _closed_proxy(candidate: trimesh.Trimesh, steps: list[str]) -> tuple[trimesh.Trimesh | None, str | None]:
+    """The proxy of a watertight mesh, or None and why it goes to the remesh.
+
+    A valid solid with cavities (a sealed can: its inner shell faces inward) is kept as
+    it is. Otherwise the winding is made consistent and every body outward, and
+    overlapping bodies are united; a union that is not a closed solid is never replaced
+    by the overlapping mesh (its overlap would read as outside). Steps taken are
+    appended to ``steps``.
+
+    Returns:
+        (proxy, None); or (None, reason), reason None when the mesh is not a solid even
+        with its winding fixed (the caller says why).
+    """
+    if is_solid(candidate):
+        try:
+            cavities, valid = inward_shells(candidate)
+        except ValueError as exc:
+            return None, f"its parts could not be united ({exc})"
+        if cavities and valid:
+            return candidate, None  # turning its inner shells outward and uniting would fill them
+        if cavities:
+            return None, (f"it has {cavities} inward-facing inner shell(s) (cavities), but its shells cross or "
+                          f"nest otherwise (its winding number is not 0 or 1 everywhere)")
+    consistent = candidate.is_winding_consistent and candidate.volume > 0
+    trimesh.repair.fix_normals(candidate, multibody=True)
+    if not consistent:
+        steps.append("fixed the winding")
+    if not is_solid(candidate):
+        return None, None
+    try:
+        united = union_parts(candidate)
+    except ValueError as exc:
+        return None, f"its parts could not be united ({exc})"
+    if united is None:
+        return candidate, None
+    if is_solid(united):
+        steps.append("united overlapping parts")
+        return united, None
+    return None, "the union of its overlapping parts is not a closed solid"
+
+
 def repair_mesh(
     mesh: trimesh.Trimesh,
     name: str = "mesh",
@@ -239,22 +293,10 @@ def repair_mesh(
             if candidate.is_watertight:
                 steps.append(f"filled {len(candidate.faces) - faces_before} triangle or quad holes")
         if candidate.is_watertight:
-            consistent = candidate.is_winding_consistent and candidate.volume > 0
-            trimesh.repair.fix_normals(candidate, multibody=True)
-            if not consistent:
-                steps.append("fixed the winding")
-        if is_solid(candidate):
-            try:
-                united = union_parts(candidate)
-            except ValueError as exc:
-                report["reason"] = f"its parts could not be united ({exc})"
-            else:
-                if united is not None and is_solid(united):
-                    candidate = united
-                    steps.append("united overlapping parts")
-                proxy = candidate
-                report.update(status="merged" if steps else "closed", steps=steps)
-        else:
+            proxy, report["reason"] = _closed_proxy(candidate, steps)
+        if proxy is not None:
+            report.update(status="merged" if steps else "closed", steps=steps)
+        elif report["reason"] is None:
             report["open_edges"] = open_edges(cleaned)
             report["reason"] = (
                 f"it has {report['open_edges']} open or non-manifold edges after merging vertices by position"

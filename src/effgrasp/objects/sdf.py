@@ -1,9 +1,13 @@
-"""Signed distance fields of watertight meshes: an exact grid, queried in torch.
+"""Signed distance fields of watertight meshes: a grid exact at its nodes, queried in torch.
 
 The grid holds exact signed distances (negative inside) at the nodes of a regular lattice
 over the mesh's bounding box padded by ``margin`` metres, and is queried by trilinear
 interpolation with :func:`torch.nn.functional.grid_sample`, which runs on any device and
-is differentiable with respect to the query points.
+is differentiable with respect to the query points. Between the nodes the field is that
+interpolation, not the exact distance: it is within half a cell diagonal of it, and a
+part thinner than the node spacing can have no node inside it, so that the field is
+positive all through it (:func:`missed_interior` tells when a grid misses an object's
+inside).
 
 Outside the padded box a query ``p`` is answered with
 
@@ -59,7 +63,7 @@ import trimesh
 
 from effgrasp.atomic import atomic_write_bytes
 
-__all__ = ["SDFGrid", "check_points", "default_cache_dir", "exact_signed_distance", "mesh_hash"]
+__all__ = ["SDFGrid", "check_points", "default_cache_dir", "exact_signed_distance", "mesh_hash", "missed_interior"]
 
 # Bump when the meaning of a cached grid changes, so stale files are never read.
 _CACHE_FORMAT = 1
@@ -342,3 +346,37 @@ class SDFGrid:
     def __repr__(self) -> str:
         lower, upper = self.lower.round(4).tolist(), self.upper.round(4).tolist()
         return f"SDFGrid(resolution={self.resolution}, lower={lower}, upper={upper})"
+
+
+def missed_interior(grid: SDFGrid, mesh: trimesh.Trimesh, name: str, min_fraction: float = 0.5) -> str | None:
+    """A warning when `grid` misses the inside of `mesh`, or None.
+
+    The penetration energy sees a hand point inside the object only where the grid's
+    interpolated value is negative, and an object thinner than the node spacing (a
+    plate, a sheet) may have no node inside it: the field is then positive all through
+    it. The test: the nodes with a negative value, each counted as one cell's volume,
+    add up to less than `min_fraction` of the mesh's volume. At 64^3 nodes that
+    fraction is 0.83-1.15 on 10 seeds of every procedural family (mugs with 5-8 mm
+    walls, tori), pybullet_data's duck, mug, teddy, bunny, soccer ball and first 20
+    ``random_urdfs``, and a can with 2 mm walls; 0 for a 10 x 10 cm plate 0.5 mm thick.
+
+    Args:
+        grid: the grid built for `mesh`.
+        mesh: the watertight mesh (positive volume).
+        name: object or file name for the message.
+        min_fraction: the smallest fraction of the volume the nodes may cover.
+
+    Returns:
+        The message (what is wrong and what to do), or None when the grid sees the inside.
+    """
+    volume = float(mesh.volume)
+    covered = float((grid.values < 0).sum()) * float(np.prod(grid.spacing))
+    if not volume > 0 or covered >= min_fraction * volume:
+        return None
+    nx, ny, nz = grid.resolution
+    spacing = " x ".join(f"{1000 * h:.2f}" for h in grid.spacing)
+    return (f"{name}: its SDF grid ({nx} x {ny} x {nz} nodes, spacing {spacing} mm) has nodes inside only "
+            f"{100 * covered / volume:.0f}% of its volume: the object is thinner than the spacing (mean "
+            f"thickness 2 x volume / area = {2000 * volume / float(mesh.area):.2f} mm), and the penetration "
+            f"energy (ERF) cannot see a hand inside it; build the object with a finer sdf_resolution (an int, "
+            f"or (nx, ny, nz) for more nodes along a thin axis) or a smaller sdf_margin")

@@ -86,7 +86,10 @@ def winding_number_proxy(
         smaller = trimesh.Trimesh(U, G, process=True)
         if is_solid(smaller):  # edge collapses can pinch: keep the full proxy then
             proxy, decimated = smaller, True
-    trimesh.repair.fix_normals(proxy, multibody=True)
+    # One orientation for the whole level set: marching cubes winds every shell of it the same
+    # way, so a cavity's shell faces into the cavity; turning each shell outward
+    # (multibody=True) would fill the cavity and count its volume twice.
+    trimesh.repair.fix_normals(proxy)
     if not is_solid(proxy):
         raise MeshError(
             f"{name}: its winding-number proxy is not a closed solid (volume {proxy.volume:.3g} m^3, "
