@@ -360,3 +360,15 @@ def test_size_check_error_advises_sampling_again(tmp_path, cube, capsys) -> None
     assert "largest extent 60 m" in line and line.endswith(
         "is the mesh in metres? sample again with effgrasp-sample object_scale=1"), line
     assert "try object_scale" not in line
+
+
+def test_a_grid_that_misses_the_object_is_in_the_metrics(tmp_path, cube) -> None:
+    """The SDF grid's check (a 0.5 mm plate has no grid node inside it, so Pen and the
+    energies cannot see it) reaches the metrics JSON, not only a worker's log."""
+    plate = tmp_path / "plate.obj"
+    plate.write_text(CUBE_OBJ.replace("0.03", "0.05").replace(" -0.05\n", " -0.00025\n")
+                     .replace(" 0.05\n", " 0.00025\n"))
+    m = evaluate(_grasp_file(tmp_path / "g.pt", [cube, {"name": "plate", "mesh_path": str(plate), "scale": 1.0}]),
+                 workers=1, progress=False)
+    assert m["objects"][0]["repair"]["sdf_warning"] is None
+    assert "plate" in m["objects"][1]["repair"]["sdf_warning"]

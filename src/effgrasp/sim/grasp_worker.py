@@ -26,7 +26,8 @@ __all__ = ["GraspEvaluator", "init_local_worker", "init_worker", "run_chunk"]
 
 # What the metrics JSON says, per object, about how its mesh was made watertight.
 _REPAIR_KEYS = ("status", "steps", "reason", "source_faces", "faces", "spacing_mm", "hausdorff_mm",
-                "exposed_original_to_proxy_mm", "buried_source_fraction", "extent_m", "size_warning")
+                "exposed_original_to_proxy_mm", "buried_source_fraction", "extent_m", "size_warning",
+                "sdf_warning")
 
 
 class GraspEvaluator:
@@ -80,6 +81,7 @@ class GraspEvaluator:
             for world in self.worlds.values():
                 world.register_object(key, obj.mesh)
             points = obj.points.numpy().astype(np.float64)
+            obj.sdf_grid  # Pen reads it anyway: built now, so that its check is in the report (sdf_warning)
             repair = {k: obj.repair.get(k) for k in _REPAIR_KEYS}
             self._objects[key] = (key, points, obj.sdf_numpy, repair)
         return self._objects[key]
