@@ -18,6 +18,9 @@ object: null             # a mesh file (.obj/.stl/.ply/.glb) in metres x object_
 object_scale: 1.0
 objects_file: null       # several meshes in one run: a JSON list of {"name", "mesh_path", "scale"}
 size_check: warn         # an object whose largest extent is outside 1-50 cm: warn | error | off
+sdf_resolution: null     # object= / objects_file=: SDF grid nodes per axis, an int or [nx, ny, nz] (null: 64);
+                         # finer for parts thinner than ~2.5 mm (the grid then warns); kept in the grasp
+                         # file, so effgrasp-eval's Pen reads the same grid
 centre_objects: true     # object= / objects_file=: sample each mesh moved to its centre of mass (where
                          # the training objects sit) and move the grasps back into the file's frame
 object_points: null      # object points the network sees (null: as many as it was trained on)

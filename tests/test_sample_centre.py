@@ -51,3 +51,19 @@ def test_centring_can_be_turned_off_and_is_checked(meshes) -> None:
 
     with pytest.raises(ConfigError, match="centre_objects must be true or false"):
         _run(meshes, "can", "centre_objects=maybe")
+
+
+def test_sdf_resolution_is_set_from_the_cli_and_kept_for_the_evaluator(meshes) -> None:
+    """The thin-object warning says to use a finer sdf_resolution: effgrasp-sample takes
+    it, and the grasp file keeps it, so effgrasp-eval's Pen reads the same grid."""
+    from effgrasp.errors import ConfigError
+    from effgrasp.io.grasps import load_object
+
+    _, data = _run(meshes, "can", "sdf_resolution=[32,32,48]")
+    entry = data["objects"][0]
+    assert entry["sdf_resolution"] == [32, 32, 48]
+    assert load_object(entry, n_points=256).sdf_grid.resolution == (32, 32, 48)
+    assert load_object(entry, n_points=256, sdf_resolution=40).sdf_grid.resolution == (40, 40, 40)
+    for bad in ("1", "[64,64]", "true"):
+        with pytest.raises(ConfigError, match="sdf_resolution must be an int >= 2 or three"):
+            _run(meshes, "can", f"sdf_resolution={bad}")

@@ -56,6 +56,9 @@ def sample(cfg: DictConfig) -> dict:
         raise
     except Exception as exc:  # data=...: Hydra wraps what the DataModule raised
         raise unwrap_instantiation_error(exc) from exc
+    if dm is None and cfg.get("sdf_resolution") is not None:
+        resolution = _sdf_resolution(cfg.sdf_resolution)
+        entries = [{**e, "sdf_resolution": resolution} for e in entries]
     ckpt = checkpoint_path(cfg)
     inputs = [str(ckpt), *(e["mesh_path"] for e in entries if e.get("mesh_path")),
               *([str(cfg.objects_file)] if cfg.get("objects_file") is not None else [])]
@@ -183,6 +186,20 @@ def sample(cfg: DictConfig) -> dict:
     atomic_write_bytes(paths["summary"], (json.dumps(summary, indent=2) + "\n").encode())
     _print(summary)
     return summary
+
+
+def _sdf_resolution(value) -> list[int]:
+    """`sdf_resolution=` as three node counts, checked (an int >= 2 or three of them).
+
+    Raises:
+        ConfigError: anything else.
+    """
+    from omegaconf import ListConfig
+
+    values = list(value) if isinstance(value, (list, tuple, ListConfig)) else [value] * 3
+    if len(values) != 3 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 2 for v in values):
+        raise ConfigError(f"sdf_resolution must be an int >= 2 or three of them ([nx, ny, nz]), got {value!r}")
+    return [int(v) for v in values]
 
 
 def _print(summary: dict) -> None:

@@ -338,8 +338,10 @@ def load_object(entry: dict, **kwargs: Any):
     """Build the ObjectModel of a grasp file's object entry.
 
     Args:
-        entry: `{"name", "mesh_path", "scale"}` or `{"name", "recipe": {"family", "seed"}, "scale"}`.
-        **kwargs: passed to ObjectModel (e.g. `n_points`, `seed`, `cache_dir`).
+        entry: `{"name", "mesh_path", "scale"}` or `{"name", "recipe": {"family", "seed"}, "scale"}`,
+            optionally with "sdf_resolution" (an int or three: the SDF grid's nodes per axis).
+        **kwargs: passed to ObjectModel (e.g. `n_points`, `seed`, `cache_dir`); an
+            `sdf_resolution` here wins over the entry's.
 
     Returns:
         `effgrasp.objects.ObjectModel`.
@@ -347,6 +349,10 @@ def load_object(entry: dict, **kwargs: Any):
     from effgrasp.objects import ObjectModel, make_shape
 
     scale = float(entry.get("scale", 1.0))
+    if entry.get("sdf_resolution") is not None and "sdf_resolution" not in kwargs:
+        # the grid the grasps were sampled with (effgrasp-sample sdf_resolution=), so Pen reads the same one
+        res = entry["sdf_resolution"]
+        kwargs["sdf_resolution"] = int(res) if isinstance(res, int) else tuple(int(r) for r in res)
     if entry.get("mesh_path"):
         mesh, pinned = Path(entry["mesh_path"]), entry.get("mesh_sha256")
         if pinned and mesh.is_file() and not _pin_holds(mesh, pinned):
