@@ -45,7 +45,7 @@ def probe_file(
     Returns:
         (path, kinds per grasp in file order).
     """
-    from effgrasp.io import load_object, save_grasps
+    from effgrasp.io import load_object
     from effgrasp.objects import default_cache_dir
     from effgrasp.sim.penetration import HandGeometry
     from effgrasp.sim.probes import PROBE_KINDS, probe_grasp
@@ -69,15 +69,7 @@ def probe_file(
             index.append(k)
             labels.append(kind)
     world.close()
-    save_grasps(
-        path,
-        np.asarray(states),
-        index,
-        entries,
-        sampler="effgrasp.sim.probes",
-        kinds=labels,
-    )
-    return Path(path), labels
+    return _save_labelled(path, states, index, entries, "effgrasp.sim.probes", labels)
 
 
 #: Variants of the power grasps (`power_file`): kind -> distance moved along the palm
@@ -107,7 +99,7 @@ def power_file(
     Returns:
         (path, kind of each grasp in file order).
     """
-    from effgrasp.io import load_object, save_grasps
+    from effgrasp.io import load_object
     from effgrasp.sim.penetration import HandGeometry
     from effgrasp.sim.probes import (
         POWER_SHAPES,
@@ -144,15 +136,16 @@ def power_file(
                 index.append(k)
                 labels.append(kind)
     world.close()
-    save_grasps(
-        path,
-        np.asarray(states),
-        index,
-        entries,
-        sampler="effgrasp.benchmarks.sim.power_file",
-        kinds=labels,
-    )
-    return path, labels
+    return _save_labelled(path, states, index, entries, "effgrasp.benchmarks.sim.power_file", labels)
+
+
+def _save_labelled(path: str | os.PathLike[str], states: list[np.ndarray], index: list[int], entries: list[dict],
+                   sampler: str, labels: list[str]) -> tuple[Path, list[str]]:
+    """Write the (33,) `states` with each one's kind in `meta.kinds`; returns (path, labels)."""
+    from effgrasp.io import save_grasps
+
+    save_grasps(path, np.asarray(states), index, entries, sampler=sampler, kinds=labels)
+    return Path(path), labels
 
 
 def merged_grasps(files) -> dict:
