@@ -59,6 +59,12 @@ def test_cell_keys_count_checkpoints_by_content_and_find_older_keys(tmp_path, mo
     assert runner.cell_dir(tmp_path / "logs", cell, spelled[1]) == old
     assert runner.cell_dir(tmp_path / "logs", cell, spelled[2]).name == f"{cell.name}-{cell.key(spelled[2])}"
     assert runner.run_digest(cell, spelled[0]) == runner.run_digest(cell, spelled[2])
+    # real-mesh cells of the older key sampled the meshes off their centres: not taken
+    real = next(c for c in cells_of("generalisation") if c.objects == "real")
+    old = tmp_path / "logs" / "generalisation" / f"{real.name}-{real.legacy_key(spelled[1])}"
+    old.mkdir(parents=True)
+    (old / "cell.json").write_text("{}")
+    assert runner.cell_dir(tmp_path / "logs", real, spelled[1]).name == f"{real.name}-{real.key(spelled[1])}"
 
 
 def test_bootstrap_intervals() -> None:

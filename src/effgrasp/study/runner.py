@@ -60,10 +60,13 @@ def _machine() -> str:
 def cell_dir(logs: Path, cell: Cell, options: StudyOptions) -> Path:
     """Where a cell's files go: the settings' hash keeps different runs apart. A cell
     finished under its older key (`Cell.legacy_key`, which hashed how the checkpoint
-    paths were spelled) is found there, so that logs of earlier releases are not rerun."""
+    paths were spelled) is found there, so that logs of earlier releases are not rerun,
+    except the real-mesh cells, which sample differently now."""
     study = Path(logs) / cell.study
     here = study / f"{cell.name}-{cell.key(options)}"
-    if not (here / "cell.json").is_file():
+    # Not for the real meshes: cells of the older key sampled them in their files' frames,
+    # before effgrasp-sample moved each to its centre of mass (346671f), so they must rerun.
+    if cell.objects != "real" and not (here / "cell.json").is_file():
         old = study / f"{cell.name}-{cell.legacy_key(options)}"
         if (old / "cell.json").is_file():
             return old
