@@ -46,7 +46,7 @@ def test_centring_can_be_turned_off_and_is_checked(meshes) -> None:
     _, raw = _run(meshes, "can_moved", "centre_objects=false")
     # in the file's frame the network sees a cloud away from the origin: other grasps
     assert not torch.allclose(raw["states"][:, :3] - at_origin["states"][:, :3], torch.tensor(OFFSET), atol=1e-3)
-    assert raw["meta"]["sampled_at_centre"]["can_moved"] == [0.0, 0.0, 0.0]
+    assert raw["meta"]["centre_objects"] is False and "sampled_at_centre" not in raw["meta"]
     from effgrasp.errors import ConfigError
 
     with pytest.raises(ConfigError, match="centre_objects must be true or false"):
@@ -67,3 +67,27 @@ def test_sdf_resolution_is_set_from_the_cli_and_kept_for_the_evaluator(meshes) -
     for bad in ("1", "[64,64]", "true"):
         with pytest.raises(ConfigError, match="sdf_resolution must be an int >= 2 or three"):
             _run(meshes, "can", f"sdf_resolution={bad}")
+
+
+def test_sdf_resolution_is_refused_for_dataset_objects() -> None:
+    from effgrasp.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="sdf_resolution applies to object= / objects_file= meshes"):
+        sample(_compose(["data=synthetic", "max_objects=1", "n=2", "nfe=2", "guidance=none", "sdf_resolution=96"]))
+
+
+def test_the_recording_ends_on_the_saved_grasps_in_the_files_frame(meshes, monkeypatch) -> None:
+    from effgrasp import viz
+
+    seen = {}
+    real = viz.write_trajectory_recording
+
+    def spy(path, mesh, hand, traj, energies, *args, **kwargs):
+        seen.update(traj=traj.clone(), bounds=mesh.bounds.copy(), erf=energies["erf"].clone())
+        return real(path, mesh, hand, traj, energies, *args, **kwargs)
+
+    monkeypatch.setattr(viz, "write_trajectory_recording", spy)
+    _, data = _run(meshes, "can_moved", f"rerun={meshes / 'moved.rrd'}", "rerun_grasps=2")
+    assert torch.allclose(seen["traj"][-1], data["states"][:2], atol=1e-6)  # hands and mesh in the file's frame
+    assert seen["bounds"][0] == pytest.approx([OFFSET[0] - 0.033, OFFSET[1] - 0.033, OFFSET[2] - 0.06], abs=2e-3)
+    assert torch.isfinite(seen["erf"]).all()

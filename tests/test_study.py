@@ -312,7 +312,7 @@ def test_report_names_a_corrupt_table_and_writes_no_page(tmp_path, capsys) -> No
     docs = Path(__file__).resolve().parents[1] / "docs" / "results"
     good = json.loads((docs / "ablation_cells.json").read_text())
     for body, words in (('[{"cell": "a", ', "not valid JSON"), ('{"cells": []}', "expected a JSON list"),
-                        (json.dumps([{"cell": "a"}]), "not a table effgrasp-study wrote (KeyError: 'options')")):
+                        (json.dumps([{"cell": "a"}]), "record 0 lacks label, options, sim, per_object")):
         results = tmp_path / f"r{len(words)}" / "results"
         results.mkdir(parents=True)
         (results / "ablation_cells.json").write_text(json.dumps(good))
@@ -322,8 +322,7 @@ def test_report_names_a_corrupt_table_and_writes_no_page(tmp_path, capsys) -> No
         err = capsys.readouterr().err
         assert info.value.code == 2 and "main_cells.json" in err and words in err, err
         assert "Traceback" not in err
-        if words != "not a table effgrasp-study wrote (KeyError: 'options')":
-            assert not (results / "ablation.md").exists()  # every table is read before any page is written
+        assert not (results / "ablation.md").exists()  # every table is read and checked before any page
 
 
 def test_report_keeps_the_figure_whose_grasp_files_are_not_here(tmp_path) -> None:

@@ -69,12 +69,11 @@ def main(argv: list[str] | None = None) -> int:
         try:
             module = importlib.import_module(f"{benchmarks.__name__}.{name}")
             kwargs = {"device": args.device} if "device" in module.run.__code__.co_varnames else {}
-            results[name] = module.run(**kwargs)
+            results[name] = {**module.run(**kwargs), "wall_s": time.perf_counter() - start}
         except Exception as exc:  # one benchmark's failure must not lose the others' minutes
-            results[name] = {"error": f"{type(exc).__name__}: {one_line(exc)}"}
+            results[name] = {"error": f"{type(exc).__name__}: {one_line(exc)}", "wall_s": time.perf_counter() - start}
             failed.append(name)
             print(f"[effgrasp-bench] {name} failed: {results[name]['error']}", file=sys.stderr, flush=True)
-        results[name]["wall_s"] = time.perf_counter() - start
     doc = {"machine": machine_info(), "results": results}
     text = json.dumps(doc, indent=2)
     print(text)

@@ -56,7 +56,9 @@ def sample(cfg: DictConfig) -> dict:
         raise
     except Exception as exc:  # data=...: Hydra wraps what the DataModule raised
         raise unwrap_instantiation_error(exc) from exc
-    if dm is None and cfg.get("sdf_resolution") is not None:
+    if cfg.get("sdf_resolution") is not None:
+        if dm is not None:  # a dataset's objects keep the grid its training and checks used
+            raise ConfigError("sdf_resolution applies to object= / objects_file= meshes, not to data= objects")
         resolution = _sdf_resolution(cfg.sdf_resolution)
         entries = [{**e, "sdf_resolution": resolution} for e in entries]
     ckpt = checkpoint_path(cfg)
@@ -141,14 +143,17 @@ def sample(cfg: DictConfig) -> dict:
         index.append(torch.full((n,), k, dtype=torch.long))
         seconds += res.seconds
         if keep_traj:
-            first_traj = (sampler.trajectory_states(res).cpu() + shift, obj)
+            # the recording's energies are of the object sampled (its cloud's index is built
+            # already); only the hands shown are moved into the file's frame
+            first_traj = (sampler.trajectory_states(res).cpu(), where, shift, obj)
     meta = {"ckpt_path": str(ckpt), "kind": sampler.kind, "nfe": sampler.nfe, "method": sampler.method,
             "guidance": None if cfg.get("guidance") is None else
             {"target": cfg.guidance._target_, **{k: v for k, v in dict(cfg.guidance).items() if not k.startswith("_")}},
             "energy": energy.config(), "seed": int(cfg.seed), "object_points": n_points}
     if offsets is not None:
-        # where each mesh was sampled from: its centre of mass in the file's frame, metres
-        meta["sampled_at_centre"] = {e["name"]: [round(float(v), 6) for v in c] for e, c in zip(entries, offsets)}
+        meta["centre_objects"] = centre
+        if centre:  # where each mesh was sampled from: its centre of mass in the file's frame, metres
+            meta["sampled_at_centre"] = {e["name"]: [round(float(v), 6) for v in c] for e, c in zip(entries, offsets)}
     # The samples pose the hand of the states the model learnt, whatever objects it sampled for.
     convention = module.hand_convention
     if convention == "dga_urdf" and cfg.get("hand_urdf") is None:
@@ -175,10 +180,10 @@ def sample(cfg: DictConfig) -> dict:
     if first_traj is not None:
         from effgrasp.viz import write_trajectory_recording
 
-        traj, obj = first_traj
+        traj, where, shift, obj = first_traj
         traj = traj[:, : int(cfg.rerun_grasps)]
-        e = energy(hand, obj, traj.to(cfg.device))
-        path = write_trajectory_recording(paths["rerun"], obj.display_mesh, hand, traj,
+        e = energy(hand, where, traj.to(cfg.device))
+        path = write_trajectory_recording(paths["rerun"], obj.display_mesh, hand, traj + shift,
                                           {k: getattr(e, k).cpu() for k in terms},
                                           per_grasp[: traj.shape[1]] if per_grasp else None, mode=cfg.rerun_mode,
                                           times=torch.linspace(0, 1, traj.shape[0]), object_name=entries[0]["name"])

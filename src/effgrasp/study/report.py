@@ -224,22 +224,22 @@ def write_reports(results: Path) -> list[Path]:
     written = []
     tables = {table: _read_table(table) for table in sorted(results.glob("*_cells.json"))}  # all, before any page
     for table, records in tables.items():
-        study = table.name[: -len("_cells.json")]
-        if not records:
-            continue
-        try:
-            written += _write_study(results, study, records)
-        except (LookupError, TypeError, ValueError) as exc:  # a record without a field the page prints
-            raise InputError(f"{table}: not a table effgrasp-study wrote ({type(exc).__name__}: {exc}); run the "
-                             f"study into this folder again, or move the file away") from exc
+        if records:
+            written += _write_study(results, table.name[: -len("_cells.json")], records)
     return written
+
+
+#: What every record of a table must hold for its page (`_write_study`, `_table`).
+_RECORD_FIELDS = ("cell", "label", "options", "sim", "per_object")
+_OPTION_FIELDS = ("objects", "split", "grasps", "nfe", "seed", "engine")
 
 
 def _read_table(table: Path) -> list[dict]:
     """The records of a `<study>_cells.json`.
 
     Raises:
-        InputError: the file is not JSON, or not a list of records.
+        InputError: the file is not JSON, not a list of records, or a record lacks a field
+            its page prints.
     """
     try:
         records = json.loads(table.read_text())
@@ -248,6 +248,12 @@ def _read_table(table: Path) -> list[dict]:
                          f"file away") from exc
     if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
         raise InputError(f"{table}: expected a JSON list of cell records, got {type(records).__name__}")
+    for i, r in enumerate(records):
+        missing = [k for k in _RECORD_FIELDS if k not in r]
+        missing += [f"options.{k}" for k in _OPTION_FIELDS if k not in (r.get("options") or {})] if not missing else []
+        if missing:
+            raise InputError(f"{table}: record {i} lacks {', '.join(missing)}: not a table effgrasp-study wrote; "
+                             f"run the study into this folder again, or move the file away")
     return records
 
 
