@@ -115,7 +115,9 @@ def _load_object(device: str):
 
         path = Path(pybullet_data.getDataPath()) / "objects" / "mug.obj"
         if path.is_file():
-            return ObjectModel.from_file(path, scale=1.0, n_points=10240).to(device), f"pybullet_data {path.name}"
+            # at its centre of mass, as effgrasp-sample samples a user's mesh (the file's origin is 4.4 cm off)
+            mug = ObjectModel.from_file(path, scale=1.0, n_points=10240)
+            return mug.translated(-mug.center).to(device), f"pybullet_data {path.name}, at its centre of mass"
     except Exception:  # noqa: BLE001 - a missing or unreadable file: the procedural mug
         pass
     return make_object("mug", seed=0).to(device), "procedural mug"
