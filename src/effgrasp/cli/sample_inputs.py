@@ -23,6 +23,11 @@ if TYPE_CHECKING:
 __all__ = ["checkpoint_path", "object_entries", "object_points", "read_objects_file"]
 
 
+def _is_scale(value) -> bool:
+    """A mesh scale: a finite number > 0 (metres per mesh unit; booleans are not numbers here)."""
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and 0.0 < float(value) < float("inf")
+
+
 def read_objects_file(path: Path) -> list[dict]:
     """Entries of an `objects_file`: a JSON list of {"name", "mesh_path", "scale"}.
 
@@ -60,7 +65,7 @@ def read_objects_file(path: Path) -> list[dict]:
             raise InputError(f"objects_file={path}: entry {i} ({e['name']}): mesh_path must be a file path "
                              f"(a string), got {e['mesh_path']!r}")
         scale = e.get("scale", 1.0)
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < float(scale) < float("inf"):
+        if not _is_scale(scale):
             raise InputError(f"objects_file={path}: entry {i} ({e['name']}): scale must be a number > 0, got {scale!r}")
         mesh = folder / Path(e["mesh_path"]).expanduser()  # an absolute mesh_path replaces the folder
         if mesh.is_dir():
@@ -108,7 +113,7 @@ def object_entries(cfg: DictConfig) -> tuple[list[dict], object]:
         if not path.is_file():
             raise UserError(f"object={path}: no such mesh file")
         scale = cfg.object_scale
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < float(scale) < float("inf"):
+        if not _is_scale(scale):
             raise ConfigError(f"object_scale must be a finite number > 0 (metres per mesh unit), got {scale!r}")
         return [{"name": path.stem, "mesh_path": str(path.resolve()), "scale": float(scale)}], None
     if cfg.get("data") is None:
