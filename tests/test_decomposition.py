@@ -33,3 +33,18 @@ def test_coacd_in_a_child_process_gives_parts(tmp_path) -> None:
     mesh = make_object("l_shape", seed=0).mesh
     path, method = convex_parts_file(mesh, cache=tmp_path)
     assert method == "coacd" and len(read_parts_file(path)) >= 2
+
+
+def test_a_hollow_object_collides_as_its_outer_solid(tmp_path) -> None:
+    """A sealed can's convex parts are its outer cylinder (one hull): CoACD had cut the
+    hollow mesh into 16 parts holding 124 of the cylinder's 502 cm^3, with gaps a finger
+    could slip through into the cavity."""
+    import trimesh
+
+    outer = trimesh.creation.cylinder(radius=0.04, height=0.1, sections=64)
+    inner = trimesh.creation.cylinder(radius=0.038, height=0.096, sections=64)
+    inner.invert()
+    path, method = convex_parts_file(trimesh.util.concatenate([outer, inner]), cache=tmp_path)
+    parts = read_parts_file(path)
+    assert method == "hull" and len(parts) == 1
+    assert trimesh.Trimesh(parts[0]).convex_hull.volume == pytest.approx(outer.volume, rel=1e-6)

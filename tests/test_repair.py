@@ -285,7 +285,25 @@ def test_a_hollow_solid_keeps_its_cavity() -> None:
     wall, cavity = np.array([[0.039, 0.0, 0.0], [0.0, 0.0, 0.049]]), np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.03]])
     assert (exact_signed_distance(obj.mesh, wall) < 0).all()
     np.testing.assert_allclose(exact_signed_distance(obj.mesh, cavity), [0.038, 0.008], atol=2e-4)
-    assert obj.sdf(torch.as_tensor(cavity, dtype=torch.float32)).min().item() > 0.005
+    # For contact the cavity is material: no hand reaches it but through the wall, so the
+    # SDF reads the depth below the outer surface there (it read +36 mm at the centre,
+    # and the penetration energy was blind to a fingertip through the wall).
+    assert obj.repair["sealed_shells"] == 1
+    assert obj.solid.volume == pytest.approx(outer.volume, rel=1e-9)
+    sdf = obj.sdf(torch.as_tensor(np.concatenate([cavity, wall]), dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(sdf, [-0.040, -0.010, -0.001, -0.001], atol=obj.sdf_grid.spacing.max())
+    assert obj.repair["sdf_warning"] is None  # 2 mm walls, but the grid sees the filled solid
+    # The cloud is of the outer surface: no point on the cavity's wall.
+    np.testing.assert_allclose(exact_signed_distance(outer, obj.points.double().numpy()), 0.0, atol=1e-6)
+
+
+def test_a_solid_without_cavities_is_its_own_outer_solid() -> None:
+    box = trimesh.creation.box(extents=[0.03, 0.03, 0.03])
+    apart = box.copy()
+    apart.apply_translation([0.06, 0.0, 0.0])
+    for mesh in (box, trimesh.util.concatenate([box, apart])):
+        obj = _model(mesh, "boxes")
+        assert obj.solid is obj.mesh and obj.repair["sealed_shells"] == 0
 
 
 
@@ -302,6 +320,7 @@ def test_the_remesh_keeps_a_cavity() -> None:
     assert obj.volume == pytest.approx(outer.volume + inner.volume, rel=0.05)
     d = exact_signed_distance(obj.mesh, np.array([[0.0, 0.0, 0.0], [0.0375, 0.0, 0.0], [0.0, 0.0, -0.0475]]))
     assert d[0] > 0.03 and d[1] < 0 and d[2] < 0  # the cavity; the side wall and the bottom
+    assert obj.repair["sealed_shells"] >= 1 and obj.sdf(torch.zeros(1, 3)).item() < -0.03
 
 
 def test_a_ball_in_a_cavity_and_crossing_shells() -> None:
@@ -311,6 +330,8 @@ def test_a_ball_in_a_cavity_and_crossing_shells() -> None:
     rattle = _model(trimesh.util.concatenate([can, ball]), "rattle")
     assert rattle.repair["status"] == "closed"
     assert rattle.volume == pytest.approx(outer.volume + inner.volume + ball.volume, rel=1e-9)
+    # The ball and the cavity are inside the outer shell: both filled for contact.
+    assert rattle.repair["sealed_shells"] == 2 and rattle.solid.volume == pytest.approx(outer.volume, rel=1e-9)
     # A ball through the wall as well: no union keeps the cavity; the winding number does.
     ball.apply_translation([0.04, 0.0, 0.0])
     crossing = _model(trimesh.util.concatenate([can, ball]), "crossing")
@@ -402,7 +423,17 @@ def test_check_mesh_reports_and_writes_the_proxy(tmp_path: Path, pybullet_mug: O
     assert trimesh.load(out, force="mesh").is_watertight
     text = "\n".join(format_check(info))
     assert "remeshed" in text and "Hausdorff" in text and "12.2 cm" in text
+    assert "hollow" not in text and info["proxy"]["solid_volume_cm3"] == info["proxy"]["volume_cm3"]
 
+
+def test_check_mesh_says_a_hollow_mesh_is_filled_for_contact(tmp_path: Path) -> None:
+    path = tmp_path / "can.obj"
+    _can()[2].export(path)
+    info = check_mesh(path, cache_dir=tmp_path / "cache")
+    assert info["proxy"]["volume_cm3"] == pytest.approx(67.0, abs=0.1)
+    assert info["proxy"]["solid_volume_cm3"] == pytest.approx(501.8, abs=0.1)
+    text = "\n".join(format_check(info))
+    assert "hollow: 1 shell(s) sealed inside it" in text and "501.8 cm^3" in text
 
 
 def test_check_mesh_prints_a_grid_that_misses_a_plate(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:

@@ -56,7 +56,8 @@ def check_mesh(
 
     Returns:
         JSON-safe dict: ``path``, ``scale``, ``source`` (faces, vertices, extents_m,
-        closed as given), ``proxy`` (faces, extents_m, volume_cm3), ``sdf`` (the SDF
+        closed as given), ``proxy`` (faces, extents_m, volume_cm3, solid_volume_cm3: what
+        its outer surface encloses, larger for a hollow mesh), ``sdf`` (the SDF
         grid's resolution and spacing_mm), ``repair`` (the report: status, steps,
         reason, spacing_mm, hausdorff_mm, size_warning, sdf_warning, ...) and ``out``.
 
@@ -93,6 +94,7 @@ def check_mesh(
             "faces": int(len(obj.mesh.faces)),
             "extents_m": np.asarray(obj.mesh.extents, dtype=float).round(6).tolist(),
             "volume_cm3": float(obj.volume) * 1e6,
+            "solid_volume_cm3": float(obj.solid.volume) * 1e6,
         },
         "sdf": {"resolution": list(obj.sdf_grid.resolution),
                 "spacing_mm": (1000 * obj.sdf_grid.spacing).round(3).tolist()},
@@ -123,6 +125,10 @@ def format_check(info: dict) -> list[str]:
     if r.get("reason"):
         lines.append(f"          because {r['reason']}")
     lines.append(f"proxy     {proxy['faces']} faces, {cm(proxy['extents_m'])}, volume {proxy['volume_cm3']:.1f} cm^3")
+    if r.get("sealed_shells"):
+        lines.append(f"          hollow: {r['sealed_shells']} shell(s) sealed inside it; mass from its "
+                     f"{proxy['volume_cm3']:.1f} cm^3 of material, contact (SDF, cloud, convex parts) with the "
+                     f"{proxy['solid_volume_cm3']:.1f} cm^3 its outer surface encloses")
     if r.get("hausdorff_mm") is not None:
         line = (f"distance  proxy-source Hausdorff {r['hausdorff_mm']:.2f} mm (source->proxy "
                 f"{r['original_to_proxy_mm']:.2f}, proxy->source {r['proxy_to_original_mm']:.2f}, "

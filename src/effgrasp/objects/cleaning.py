@@ -7,7 +7,8 @@ refuses a mesh in one plane or line before any work; :func:`is_solid` is the tes
 proxy passes (watertight, winding-consistent, positive volume); :func:`inward_shells`
 tells a valid hollow solid (a sealed can: its inner shell faces inward) from parts to
 unite; :func:`union_parts` unites a closed mesh's overlapping bodies with manifold3d (an
-exact boolean on closed 2-manifolds), so that a point inside any part is inside.
+exact boolean on closed 2-manifolds), so that a point inside any part is inside;
+:func:`outer_solid` is a valid solid as a hand can meet it, its sealed insides filled.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import trimesh
 
 from effgrasp.errors import MeshError
 
-__all__ = ["check_not_flat", "clean_mesh", "inward_shells", "is_solid", "open_edges", "union_parts"]
+__all__ = ["check_not_flat", "clean_mesh", "inward_shells", "is_solid", "open_edges", "outer_solid", "union_parts"]
 
 
 def open_edges(mesh: trimesh.Trimesh) -> int:
@@ -157,6 +158,46 @@ def inward_shells(mesh: trimesh.Trimesh) -> tuple[int, bool]:
     outside_winding = inside.astype(np.int64) @ signs  # winding number just outside each shell
     binary = ((outside_winding == 0) & (signs > 0)) | ((outside_winding == 1) & (signs < 0))
     return cavities, bool(not crossing and binary.all())
+
+
+def outer_solid(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
+    """The solid a hand can meet: `mesh` without the shells inside its other shells.
+
+    A sealed can's cavity (and a ball loose in it) cannot be reached without passing
+    through the wall, so for contact it is material: a fingertip in it is as deep in the
+    object as its distance to the outer surface, not outside. The SDF grid, the surface
+    cloud and the simulator's convex parts are of this solid; mass and inertia stay the
+    proxy's (the can is as light as its walls).
+
+    Args:
+        mesh: a valid solid (watertight, consistently wound, its winding number 0 or 1
+            everywhere: every proxy of :func:`effgrasp.objects.repair.repair_mesh`).
+
+    Returns:
+        (solid, dropped): `mesh` itself when no shell lies inside another (one body, or
+        bodies wound outward only, which a valid solid keeps apart), else a new mesh of
+        the outermost shells; and the number of shells dropped.
+    """
+    if mesh.body_count < 2:  # a vertex-graph count, ~100x cheaper than splitting
+        return mesh, 0
+    shells = mesh.split(only_watertight=False)
+    if all(s.volume > 0 for s in shells):
+        return mesh, 0
+    import igl  # imported here: only hollow meshes need it
+
+    # The shells of a valid solid do not cross, so one of a shell's vertices tells
+    # whether it lies in another (its winding number there is +-1, sign by orientation).
+    probes = np.array([s.vertices[0] for s in shells], dtype=np.float64)
+    inside = np.zeros(len(shells), dtype=bool)
+    for j, shell in enumerate(shells):
+        winding = igl.fast_winding_number(np.asarray(shell.vertices, dtype=np.float64),
+                                          np.asarray(shell.faces, dtype=np.int64), probes)
+        winding[j] = 0.0
+        inside |= np.abs(winding) > 0.5
+    if not inside.any():
+        return mesh, 0
+    outer = [s for s, hidden in zip(shells, inside) if not hidden]
+    return trimesh.util.concatenate(outer), int(inside.sum())
 
 
 def union_parts(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:

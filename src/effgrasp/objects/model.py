@@ -12,6 +12,7 @@ import torch
 import trimesh
 
 from effgrasp.errors import ConfigError, MeshError
+from effgrasp.objects.cleaning import outer_solid
 from effgrasp.objects.loading import load_mesh
 from effgrasp.objects.repair import RepairSettings, repair_mesh
 from effgrasp.objects.sdf import SDFGrid, check_points, default_cache_dir, missed_interior
@@ -31,18 +32,23 @@ class ObjectModel:
     The object's frame is the mesh's own (procedural shapes are centred on their centre
     of mass); nothing is moved on loading. Meshes that are not closed get a watertight
     proxy (:func:`effgrasp.objects.repair.repair_mesh`): the SDF, the point cloud, the
-    simulator's convex parts and Pen all use ``mesh``, the proxy; ``display_mesh`` is
-    the source as given (scaled), for rerun and figures.
+    simulator's convex parts and Pen all use the proxy (its mass too); ``display_mesh``
+    is the source as given (scaled), for rerun and figures. A hollow solid (a sealed
+    can) keeps its cavity for its mass, and the SDF, the cloud and the convex parts are
+    of ``solid``, its cavities filled: no hand reaches them but through the wall.
 
     Attributes:
         name: object name (a file's stem for :meth:`from_file`).
         mesh: the scaled, watertight, outward-wound ``trimesh.Trimesh``, metres (the
             source itself when it was closed, else its proxy).
+        solid: ``mesh`` with the shells that lie inside its other shells dropped
+            (:func:`effgrasp.objects.cleaning.outer_solid`): ``mesh`` itself unless
+            the object is hollow (``repair["sealed_shells"]`` > 0).
         display_mesh: the scaled source mesh, unrepaired (UVs and parts as given).
         repair: JSON-safe report of what was done to get ``mesh`` (``status`` "closed",
             "merged" or "remeshed", ``steps``, ``hausdorff_mm``, ...; see
             :class:`effgrasp.objects.repair.RepairResult`), plus ``extent_m``,
-            ``size_warning`` and, once the SDF grid is built, ``sdf_warning``
+            ``size_warning``, ``sealed_shells`` (cavity shells filled in ``solid``) and, once the SDF grid is built, ``sdf_warning``
             (:meth:`check_sdf_grid`).
         scale: factor applied to the source mesh's vertices.
         mesh_path: the source file, or None for meshes built in memory.
@@ -113,7 +119,9 @@ class ObjectModel:
         self.display_mesh: trimesh.Trimesh = scaled
         extent = float(np.max(self.mesh.extents))
         warning = check_extent(extent, label, scale, size_check)
-        self.repair: dict = {**repaired.report, "extent_m": extent, "size_warning": warning}
+        self.solid, sealed = outer_solid(self.mesh)
+        self.repair: dict = {**repaired.report, "extent_m": extent, "size_warning": warning,
+                             "sealed_shells": sealed}
         (log.debug if repaired.report["status"] == "closed" else log.info)("%s", repaired.summary(label))
         self.name = name
         self.scale = float(scale)
@@ -125,7 +133,7 @@ class ObjectModel:
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.disk_cache = bool(disk_cache)
         self._sdf_grid: SDFGrid | None = None
-        points, normals = sample_surface(self.mesh, self.n_points, self.seed)
+        points, normals = sample_surface(self.solid, self.n_points, self.seed)  # no points on a cavity's wall
         self.device = torch.device(device)
         self.dtype = dtype
         self.points = torch.as_tensor(points, dtype=dtype, device=self.device)
@@ -264,9 +272,9 @@ class ObjectModel:
         """
         if self._sdf_grid is None:
             directory = (self.cache_dir or default_cache_dir()) if self.disk_cache else None
-            grid = SDFGrid.from_mesh(self.mesh, resolution=self.sdf_resolution, margin=self.sdf_margin,
+            grid = SDFGrid.from_mesh(self.solid, resolution=self.sdf_resolution, margin=self.sdf_margin,
                                      cache_dir=directory)
-            self.repair["sdf_warning"] = missed_interior(grid, self.mesh, str(self.mesh_path or self.name))
+            self.repair["sdf_warning"] = missed_interior(grid, self.solid, str(self.mesh_path or self.name))
             if self.repair["sdf_warning"] and log_warning:
                 log.warning("%s", self.repair["sdf_warning"])
             self._sdf_grid = grid
@@ -339,6 +347,11 @@ class ObjectModel:
         new.repair = dict(self.repair)
         new.mesh = self.mesh.copy()
         new.mesh.apply_translation(off)
+        if self.solid is self.mesh:
+            new.solid = new.mesh
+        else:
+            new.solid = self.solid.copy()
+            new.solid.apply_translation(off)
         new.display_mesh = self.display_mesh.copy()
         new.display_mesh.apply_translation(off)
         new.points = self.points + torch.as_tensor(off, dtype=self.dtype, device=self.device)

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from effgrasp.objects.cleaning import outer_solid
 from effgrasp.sim.urdf import cache_dir
 
 __all__ = ["CONVEX_RATIO", "DecompositionError", "convex_parts", "convex_parts_file", "mesh_digest", "read_parts_file"]
@@ -173,6 +174,9 @@ def convex_parts_file(
 ) -> tuple[Path, str]:
     """Path of an OBJ holding `mesh`'s convex parts, computing it on a cache miss.
 
+    The parts are of the solid a hand meets (:func:`effgrasp.objects.cleaning.outer_solid`):
+    a hollow mesh's cavities are filled, as no convex part can hold a sealed cavity.
+
     Args:
         mesh: watertight object mesh, metres, object frame.
         cache: cache root (default: `effgrasp.sim.urdf.cache_dir()`).
@@ -181,6 +185,7 @@ def convex_parts_file(
         (path, method): the OBJ and how it was made ("hull", "coacd" or "vhacd"; "cached"
         when read from the cache).
     """
+    mesh, _ = outer_solid(mesh)
     root = (cache or cache_dir()) / "convex"
     path = root / f"{mesh_digest(mesh)}_v{_METHOD_VERSION}.obj"
     if path.is_file():
