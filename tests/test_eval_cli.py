@@ -11,6 +11,7 @@ banner) run the console script.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -372,3 +373,36 @@ def test_a_grid_that_misses_the_object_is_in_the_metrics(tmp_path, cube) -> None
                  workers=1, progress=False)
     assert m["objects"][0]["repair"]["sdf_warning"] is None
     assert "plate" in m["objects"][1]["repair"]["sdf_warning"]
+
+
+def _plate(tmp_path: Path) -> dict:
+    plate = tmp_path / "plate.obj"
+    plate.write_text(CUBE_OBJ.replace("0.03", "0.05").replace(" -0.05\n", " -0.00025\n")
+                     .replace(" 0.05\n", " 0.00025\n"))
+    return {"name": "plate", "mesh_path": str(plate), "scale": 1.0}
+
+
+def test_object_warnings_are_printed_once_with_the_fix_for_a_grasp_file(tmp_path, cube) -> None:
+    """Walkthrough: with 2 workers each object's size warning came twice (once per worker
+    process), advising `try object_scale=`, an option effgrasp-eval has not."""
+    file = _grasp_file(tmp_path / "g.pt", [{**cube, "scale": 1000.0}, _plate(tmp_path)], per_object=2)
+    done = _run(tmp_path, str(file), "--out", str(tmp_path / "m.json"), "--workers", "2")
+    assert done.returncode == 0, done.stderr
+    size = [line for line in done.stderr.splitlines() if "largest extent 60 m" in line]
+    grid = [line for line in done.stderr.splitlines() if "plate.obj: its SDF grid" in line]
+    assert len(size) == 1 and len(grid) == 1, done.stderr
+    assert size[0].startswith(f"{PROG}: warning: ") and "sample again with effgrasp-sample object_scale=1" in size[0]
+    assert "sample again with a finer effgrasp-sample sdf_resolution=" in grid[0]
+    assert "try object_scale" not in done.stderr
+
+
+def test_evaluate_logs_each_object_warning_once(tmp_path, cube, caplog) -> None:
+    file = _grasp_file(tmp_path / "g.pt", [_plate(tmp_path)], per_object=3)
+    with caplog.at_level(logging.WARNING):
+        evaluate(file, workers=1, progress=False)
+    records = [r for r in caplog.records if "its SDF grid" in r.getMessage()]
+    assert len(records) == 1 and records[0].name == "effgrasp.sim.evaluate"
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        evaluate(file, workers=1, progress=False, warn_objects=False)
+    assert "its SDF grid" not in caplog.text

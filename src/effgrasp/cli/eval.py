@@ -14,7 +14,6 @@ Suc.6 agreement, Cohen's kappa and the 2x2 table, overall and per object.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from collections.abc import Sequence
 
@@ -111,19 +110,14 @@ def _protocol(overrides: Sequence[str]):
 
 def _load_failures(metrics: dict) -> list[tuple[str, int]]:
     """(description, grasps) of each object that failed to load: its name, its file and why."""
+    from effgrasp.sim.report import resample_advice
+
     out = []
     for f in metrics.get("failed_objects", []):
         where = f.get("mesh_path")
         file = f" ({where})" if where and str(where) not in f["error"] else ""  # most messages name it already
-        out.append((f"object {f['name']!r}{file}: {_eval_advice(one_line(f['error']))}", int(f["n"])))
+        out.append((f"object {f['name']!r}{file}: {resample_advice(one_line(f['error']))}", int(f["n"])))
     return out
-
-
-def _eval_advice(message: str) -> str:
-    """A load error with the fix that is true here: the size check (--size-check error)
-    suggests effgrasp-sample's `object_scale=S`, which effgrasp-eval has not; the grasps
-    were sampled for the object at the grasp file's scale, so they must be sampled again."""
-    return re.sub(r"\btry object_scale=", "sample again with effgrasp-sample object_scale=", message)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -131,6 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from effgrasp.io.grasps import load_grasps
     from effgrasp.sim import evaluate, iter_rows, write_json
+    from effgrasp.sim.report import object_warnings
 
     ours = [s for s in args.set if s.strip().startswith("mujoco.")]
     protocol = _protocol([s for s in args.set if s not in ours])
@@ -152,6 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             size_check=args.size_check,
             engine=args.engine,
             engine_settings=settings,
+            warn_objects=False,  # printed below, once, as this command's warnings
         )
     except (*USER_ERRORS, ValueError) as exc:  # InputError (bad grasp file, bad setting) included
         return report(PROG, exc)
@@ -163,6 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return report(PROG, f"{args.grasps}: no object could be loaded, nothing was simulated: {shown}")
     for text, n in failures:
         print(f"{PROG}: warning: {text}; its {n} grasp(s) count as failed", file=sys.stderr, flush=True)
+    for text in object_warnings(metrics):
+        print(f"{PROG}: warning: {text}", file=sys.stderr, flush=True)
     try:
         write_json(metrics, out)
     except OSError as exc:

@@ -173,7 +173,8 @@ def sample(cfg: DictConfig) -> dict:
         from effgrasp.sim.report import sim_summary
 
         metrics = evaluate(out, workers=cfg.get("eval_workers"), per_grasp=True, progress=True,
-                           engine=str(cfg.get("eval_engine", "pybullet")))
+                           engine=str(cfg.get("eval_engine", "pybullet")),
+                           warn_objects=False)  # logged once already, when the objects were loaded here
         write_json(metrics, paths["metrics"])
         summary["sim"] = sim_summary(metrics)
         per_grasp = metrics.get("per_grasp")

@@ -21,6 +21,7 @@ This module imports no torch at import time (the workers import it when they sta
 
 from __future__ import annotations
 
+import logging
 import math
 import multiprocessing as mp
 import os
@@ -32,7 +33,9 @@ from effgrasp.errors import ConfigError
 from effgrasp.hand_names import GYMNASIUM_HAND
 from effgrasp.sim.grasp_worker import GraspEvaluator, init_local_worker, init_worker, run_chunk
 from effgrasp.sim.protocol import SimProtocol
-from effgrasp.sim.report import iter_rows, per_grasp_rows, write_json
+from effgrasp.sim.report import iter_rows, object_warnings, per_grasp_rows, write_json
+
+log = logging.getLogger(__name__)
 
 # GraspEvaluator, iter_rows and write_json live in grasp_worker and report; they are
 # re-exported here, where callers have imported them from.
@@ -81,6 +84,7 @@ def evaluate(
     engine: str = "pybullet",
     engine_settings: dict | None = None,
     valid_pen_mm: float | None = None,
+    warn_objects: bool = True,
 ) -> dict:
     """Simulate every grasp of a grasp file and compute the metrics.
 
@@ -98,6 +102,9 @@ def evaluate(
         engine_settings: MuJoCo's own constants (`MujocoSettings` fields) for "mujoco"
             and "both".
         valid_pen_mm: Pen threshold of `valid` (default `metrics.VALID_PEN_MM`, 5 mm).
+        warn_objects: log each object's size and SDF-grid warnings once, at the end
+            (they are in its row's `repair` either way); False for a caller that prints
+            them itself or has already (effgrasp-eval, effgrasp-sample).
 
     Returns:
         JSON-serialisable dict: `suc6`, `suc1`, `valid` (percent), `pen_mm`, `div`
@@ -221,6 +228,9 @@ def evaluate(
     )
     if per_grasp:
         metrics["per_grasp"] = per_grasp_rows(rows, index, objects)
+    if warn_objects:
+        for message in object_warnings(metrics):
+            log.warning("%s", message)
     return metrics
 
 

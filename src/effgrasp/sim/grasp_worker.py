@@ -13,8 +13,10 @@ functions, since the "spawn" start method pickles them by qualified name. Like
 
 from __future__ import annotations
 
+import logging
 import time
 import traceback
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -71,17 +73,20 @@ class GraspEvaluator:
 
         key = _object_key(entry)
         if key not in self._objects:
-            obj = load_object(
-                entry,
-                n_points=self.protocol.n_object_points,
-                seed=self.seed,
-                cache_dir=default_cache_dir(),
-                size_check=self.size_check,
-            )
+            # Its warnings go into the report, which `evaluate` prints once: logged here
+            # they came once per worker process, with effgrasp-sample's advice.
+            with _quiet_object_logs():
+                obj = load_object(
+                    entry,
+                    n_points=self.protocol.n_object_points,
+                    seed=self.seed,
+                    cache_dir=default_cache_dir(),
+                    size_check=self.size_check,
+                )
             for world in self.worlds.values():
                 world.register_object(key, obj.mesh)
             points = obj.points.numpy().astype(np.float64)
-            obj.sdf_grid  # Pen reads it anyway: built now, so that its check is in the report (sdf_warning)
+            obj.check_sdf_grid(log_warning=False)  # Pen reads it anyway: built now, its check in the report
             repair = {k: obj.repair.get(k) for k in _REPAIR_KEYS}
             self._objects[key] = (key, points, obj.sdf_numpy, repair)
         return self._objects[key]
@@ -166,6 +171,18 @@ def _object_key(entry: dict) -> str:
 #: This process's evaluator: set by `init_worker` (a pool's initializer, or
 #: `init_local_worker` for workers=1), used by `run_chunk`.
 _WORKER: GraspEvaluator | None = None
+
+
+@contextmanager
+def _quiet_object_logs():
+    """Hold back effgrasp.objects' warnings (size, SDF grid) and info (repairs) for a while."""
+    logger = logging.getLogger("effgrasp.objects")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def init_worker(protocol: dict, seed: int, size_check: str = "warn", engine: str = "pybullet",

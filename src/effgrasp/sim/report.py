@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["div_text", "engine_rows", "engines_of", "iter_rows", "pen_text", "per_grasp_rows", "sim_summary",
-           "write_json"]
+__all__ = ["div_text", "engine_rows", "engines_of", "iter_rows", "object_warnings", "pen_text", "per_grasp_rows",
+           "resample_advice", "sim_summary", "write_json"]
 
 
 def per_grasp_rows(rows: Sequence[dict], index: np.ndarray, objects: Sequence[dict]) -> list[dict]:
@@ -47,6 +48,25 @@ def _clean(result: dict) -> dict:
         if isinstance(v, float) and not math.isfinite(v):
             v = None
         out[k] = v
+    return out
+
+
+def resample_advice(message: str) -> str:
+    """An object's warning or error with the fix that is true for a grasp file: its
+    grasps were sampled for the object at the file's scale and SDF grid, so the fixes
+    the loader suggests (`object_scale=`, a finer `sdf_resolution`) mean sampling again."""
+    message = re.sub(r"\btry object_scale=", "sample again with effgrasp-sample object_scale=", message)
+    return message.replace("build the object with a finer sdf_resolution",
+                           "sample again with a finer effgrasp-sample sdf_resolution=")
+
+
+def object_warnings(metrics: dict) -> list[str]:
+    """Each object's size and SDF-grid warnings (its `repair` report), once, with the
+    fix for a grasp file (:func:`resample_advice`)."""
+    out = []
+    for row in metrics.get("objects", []):
+        repair = row.get("repair") or {}
+        out += [resample_advice(repair[k]) for k in ("size_warning", "sdf_warning") if repair.get(k)]
     return out
 
 
