@@ -131,6 +131,8 @@ def inward_shells(mesh: trimesh.Trimesh) -> tuple[int, bool]:
     Raises:
         ValueError: a shell is not a closed 2-manifold.
     """
+    if mesh.body_count < 2:  # one shell (a vertex-graph count, ~10x cheaper than splitting)
+        return 0, bool(mesh.volume > 0)
     shells = mesh.split(only_watertight=False)
     signs = np.array([1 if s.volume > 0 else -1 for s in shells])
     if len(shells) < 2 or (signs > 0).all():
@@ -215,6 +217,8 @@ def union_parts(mesh: trimesh.Trimesh) -> trimesh.Trimesh | None:
     """
     import manifold3d as m3
 
+    if mesh.body_count < 2:
+        return None
     bodies = mesh.split(only_watertight=False)
     if len(bodies) < 2:
         return None

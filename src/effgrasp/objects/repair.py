@@ -206,6 +206,7 @@ def _closed_proxy(candidate: trimesh.Trimesh, steps: list[str]) -> tuple[trimesh
         (proxy, None); or (None, reason), reason None when the mesh is not a solid even
         with its winding fixed (the caller says why).
     """
+    outward = False  # every shell faces out already: fix_normals would change nothing
     if is_solid(candidate):
         try:
             cavities, valid = inward_shells(candidate)
@@ -216,12 +217,14 @@ def _closed_proxy(candidate: trimesh.Trimesh, steps: list[str]) -> tuple[trimesh
         if cavities:
             return None, (f"it has {cavities} inward-facing inner shell(s) (cavities), but its shells cross or "
                           f"nest otherwise (its winding number is not 0 or 1 everywhere)")
-    consistent = candidate.is_winding_consistent and candidate.volume > 0
-    trimesh.repair.fix_normals(candidate, multibody=True)
-    if not consistent:
-        steps.append("fixed the winding")
-    if not is_solid(candidate):
-        return None, None
+        outward = valid
+    if not outward:
+        consistent = candidate.is_winding_consistent and candidate.volume > 0
+        trimesh.repair.fix_normals(candidate, multibody=True)
+        if not consistent:
+            steps.append("fixed the winding")
+        if not is_solid(candidate):
+            return None, None
     try:
         united = union_parts(candidate)
     except ValueError as exc:
