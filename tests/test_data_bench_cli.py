@@ -63,6 +63,14 @@ def test_every_listed_benchmark_has_a_run() -> None:
     assert "validation" not in names and {"energy", "sampler", "sim"} <= set(names)
     for name in names:
         assert callable(getattr(importlib.import_module(f"effgrasp.benchmarks.{name}"), "run", None)), name
+    # ...and the modules left out are helpers, not benchmarks hidden from `make bench`.
+    import pkgutil
+
+    from effgrasp import benchmarks
+
+    for module in pkgutil.iter_modules(benchmarks.__path__):
+        if module.name not in names:
+            assert not hasattr(importlib.import_module(f"effgrasp.benchmarks.{module.name}"), "run"), module.name
 
 
 def test_a_failing_benchmark_keeps_the_others_results(tmp_path, monkeypatch, capsys) -> None:
