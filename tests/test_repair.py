@@ -295,6 +295,9 @@ def test_a_hollow_solid_keeps_its_cavity() -> None:
     assert obj.repair["sdf_warning"] is None  # 2 mm walls, but the grid sees the filled solid
     # The cloud is of the outer surface: no point on the cavity's wall.
     np.testing.assert_allclose(exact_signed_distance(outer, obj.points.double().numpy()), 0.0, atol=1e-6)
+    moved = obj.translated([0.1, 0.0, 0.0])  # effgrasp-sample's centring keeps the filled solid
+    assert moved.solid.volume == pytest.approx(outer.volume, rel=1e-9) and moved.volume == pytest.approx(obj.volume)
+    assert moved.sdf(torch.tensor([[0.1, 0.0, 0.0]])).item() == pytest.approx(sdf[0], abs=1e-6)
 
 
 def test_a_solid_without_cavities_is_its_own_outer_solid() -> None:
