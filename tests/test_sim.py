@@ -461,3 +461,40 @@ def test_box_cull_keeps_every_positive_depth(world: SimWorld, geom: HandGeometry
     assert inside.sum() > 10
     np.testing.assert_array_equal(culled[inside], full[inside])
     assert np.all(culled[~inside] <= 0)
+
+
+def test_a_worker_that_dies_ends_the_run_with_an_error_not_a_hang(tmp_path, world: SimWorld, box_file):
+    """Walkthrough: `timeout 240 effgrasp-train ...` sent SIGTERM to the process group
+    during the validation's simulation; its workers died and multiprocessing.Pool waited
+    for their lost tasks for ever (over 6 minutes at 0 % CPU, until killed by hand)."""
+    import multiprocessing as mp
+    import os
+    import signal
+    import threading
+    import time
+
+    from effgrasp.sim.evaluate import SimulationWorkerError
+
+    path, _ = box_file
+    state = far_grasp(world)
+    file = save_grasps(tmp_path / "g.pt", np.stack([state] * 400), [0] * 400, [_entry(path)])
+    outcome: dict = {}
+
+    def run() -> None:
+        try:
+            outcome["metrics"] = evaluate(file, workers=2, progress=False)
+        except Exception as exc:  # noqa: BLE001 - the test inspects it
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 120
+    while not mp.active_children() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(3.0)  # the workers are up and simulating
+    victim = mp.active_children()[0]
+    os.kill(victim.pid, signal.SIGKILL)
+    thread.join(timeout=120)
+    assert not thread.is_alive(), "evaluate() hung after a worker died"
+    assert isinstance(outcome.get("error"), SimulationWorkerError), outcome
+    assert "worker process died" in str(outcome["error"]) and "workers=1" in str(outcome["error"])

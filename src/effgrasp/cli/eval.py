@@ -125,6 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from effgrasp.io.grasps import load_grasps
     from effgrasp.sim import evaluate, iter_rows, write_json
+    from effgrasp.sim.evaluate import SimulationWorkerError
     from effgrasp.sim.report import object_warnings
 
     ours = [s for s in args.set if s.strip().startswith("mujoco.")]
@@ -151,6 +152,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (*USER_ERRORS, ValueError) as exc:  # InputError (bad grasp file, bad setting) included
         return report(PROG, exc)
+    except SimulationWorkerError as exc:  # not the user's input: exit 1, but one line all the same
+        report(PROG, exc)
+        return 1
     failures = _load_failures(metrics)
     if failures and len(failures) == len(metrics["objects"]):
         # Nothing was simulated: no metrics file (an existing one keeps its results).

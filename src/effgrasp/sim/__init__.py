@@ -6,6 +6,7 @@
 
 from effgrasp.sim.evaluate import (
     GraspEvaluator,
+    SimulationWorkerError,
     default_workers,
     evaluate,
     iter_rows,
@@ -18,6 +19,7 @@ __all__ = [
     "DIRECTIONS",
     "GraspEvaluator",
     "SimProtocol",
+    "SimulationWorkerError",
     "aggregate",
     "default_workers",
     "diversity",

@@ -5,7 +5,9 @@ every object it has seen (`effgrasp.sim.grasp_worker`). Grasps are grouped by ob
 and cut into chunks; a grasp's result does not depend on which worker ran it or what it
 ran before (the object body is created afresh per grasp and the hand fully reset), so
 the output is identical for any number of workers. A grasp that throws or blows up is
-a failure with an `error` string, never a crash of the run. The metrics are computed by
+a failure with an `error` string, never a crash of the run; a worker process that dies
+(killed by a signal or the out-of-memory killer, a crash inside the engine) ends the run
+with :class:`SimulationWorkerError` rather than leaving it waiting for the lost grasps. The metrics are computed by
 `effgrasp.sim.metrics`; the per-grasp list, the table and the JSON file come from
 `effgrasp.sim.report`.
 
@@ -26,6 +28,8 @@ import math
 import multiprocessing as mp
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
@@ -39,7 +43,11 @@ log = logging.getLogger(__name__)
 
 # GraspEvaluator, iter_rows and write_json live in grasp_worker and report; they are
 # re-exported here, where callers have imported them from.
-__all__ = ["GraspEvaluator", "default_workers", "evaluate", "iter_rows", "write_json"]
+__all__ = ["GraspEvaluator", "SimulationWorkerError", "default_workers", "evaluate", "iter_rows", "write_json"]
+
+
+class SimulationWorkerError(RuntimeError):
+    """A simulation worker process died while grasps were being tested."""
 
 
 def default_workers() -> int:
@@ -123,6 +131,8 @@ def evaluate(
         FileNotFoundError, ValueError: a missing or malformed grasp file (naming the
             file and field), or states of a hand other than the simulated one.
         ConfigError: `workers` < 1.
+        SimulationWorkerError: a worker process died (a signal, the out-of-memory
+            killer, a crash inside the engine); no metrics are returned.
 
     Note:
         Workers are started with the "spawn" method (forking a process that has run
@@ -189,17 +199,8 @@ def evaluate(
                     results[i] = r
                 bar.update(len(task[1]))
         else:
-            ctx = mp.get_context(
-                "spawn"
-            )  # fork after torch/OpenMP threads can deadlock
-            with ctx.Pool(
-                workers, initializer=init_worker,
-                initargs=(protocol.to_dict(), seed, size_check, engine, engine_settings),
-            ) as pool:
-                for chunk_results in pool.imap_unordered(run_chunk, tasks):
-                    for i, r in chunk_results:
-                        results[i] = r
-                    bar.update(len(chunk_results))
+            _run_in_workers(tasks, workers, (protocol.to_dict(), seed, size_check, engine, engine_settings),
+                            results, bar, source)
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
@@ -232,6 +233,39 @@ def evaluate(
         for message in object_warnings(metrics):
             log.warning("%s", message)
     return metrics
+
+
+def _run_in_workers(tasks: list, workers: int, initargs: tuple, results: list, bar, source: str) -> None:
+    """Run `tasks` (`run_chunk`'s) on `workers` spawned processes, filling `results`.
+
+    Raises:
+        SimulationWorkerError: a worker process died.
+    """
+    ctx = mp.get_context("spawn")  # fork after torch/OpenMP threads can deadlock
+    # Not multiprocessing.Pool: it replaces a worker that dies and waits for the dead
+    # one's tasks for ever; the executor's futures fail instead.
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=init_worker, initargs=initargs) as pool:
+        futures = [pool.submit(run_chunk, task) for task in tasks]
+        try:
+            for future in as_completed(futures):
+                chunk_results = future.result()
+                for i, r in chunk_results:
+                    results[i] = r
+                bar.update(len(chunk_results))
+        except BaseException as exc:
+            # Ctrl-C, SIGTERM or a dead worker: stop the others now rather than leaving
+            # the executor's exit to wait for every queued chunk.
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
+                process.terminate()
+            if not isinstance(exc, BrokenProcessPool):
+                raise
+            done = sum(r is not None for r in results)
+            raise SimulationWorkerError(
+                f"{source}: a simulation worker process died (killed by a signal or the out-of-memory killer, "
+                f"or crashed inside the physics engine) after {done} of {len(results)} grasps; no metrics were "
+                f"computed. Run again with workers=1 (effgrasp-eval --workers 1) to see the crash in this "
+                f"process") from exc
 
 
 #: The one hand the evaluators simulate (`effgrasp.hand_names`, torch-free like this module).
