@@ -88,19 +88,27 @@ class SimulationEvalCallback(L.Callback):
                                engine=self.engine, engine_settings=self.engine_settings)
             write_json(metrics, path.with_suffix(".metrics.json"))
             results[variant] = metrics
-            for key in METRICS:
-                if metrics.get(key) is not None:
-                    pl_module.log(f"val/{variant}/{key}", float(metrics[key]))
+            for key, value in _loggable(metrics).items():
+                pl_module.log(f"val/{variant}/{key}", value)
             for name in metrics.get("engines", {}) if len(metrics.get("engines", {})) > 1 else ():
                 pl_module.log(f"val/{variant}/suc6_{name}", float(metrics[f"suc6_{name}"]))
             if metrics.get("agreement", {}).get("agreement") is not None:
                 pl_module.log(f"val/{variant}/agreement", float(metrics["agreement"]["agreement"]))
         primary = self.primary if self.primary in results else next(iter(results))
-        for key in METRICS:
-            if results[primary].get(key) is not None:
-                pl_module.log(f"val/{key}", float(results[primary][key]))
+        for key, value in _loggable(results[primary]).items():
+            pl_module.log(f"val/{key}", value)
         announce(f"[sim_eval] epoch {trainer.current_epoch}: "
                        + ", ".join(f"{v} Suc.6 {m['suc6']:.1f} %" for v, m in results.items())
                        + f" ({time.perf_counter() - started:.0f} s)")
         self.latest = shared.simulations = {"epoch": trainer.current_epoch, "engine": self.engine, "metrics": results}
         self._done_epoch = trainer.current_epoch
+
+
+def _loggable(metrics: dict) -> dict[str, float]:
+    """The METRICS that `metrics` measured. Div needs two Suc.6 grasps of one object:
+    with none (`div_objects` 0) the metrics' 0.0 is no spread, and a logged 0 would draw
+    a false drop in TensorBoard's curve (effgrasp-eval prints "-")."""
+    out = {key: float(metrics[key]) for key in METRICS if metrics.get(key) is not None}
+    if not metrics.get("div_objects", 1):
+        out.pop("div", None)
+    return out
