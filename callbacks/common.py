@@ -6,6 +6,12 @@ The three evaluation callbacks read each other's results through `EvalResults`
 imports point one way only: every callback module imports `common`, none imports another
 callback module. Within an epoch the data flows
 GuidedSamplingCallback -> SimulationEvalCallback -> RerunTrajectoryCallback.
+
+The callbacks check their settings when they are built (and, where the data or model
+tells, in `setup`), raising `ConfigError` with one line naming the config key
+(`setting_error`, the DataModules' message form): an evaluation runs epochs into
+training and its failures are only warned about (`guarded`), so a typo found there
+cost the run's first N epochs.
 """
 
 from __future__ import annotations
@@ -19,9 +25,16 @@ from pathlib import Path
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_only, rank_zero_warn
 
-__all__ = ["EvalResults", "announce", "due", "guarded", "run_dir", "shared_results"]
+# One message form for every key (`key=value: expected ...`), the DataModules' too.
+from data_modules.settings import check_choice, check_int, setting_error
+
+__all__ = ["VARIANTS", "EvalResults", "announce", "check_choice", "check_int", "due", "guarded", "run_dir",
+           "setting_error", "shared_results"]
 
 _log = logging.getLogger("callbacks")
+
+#: The sampled variants: without guidance, and with the configured one.
+VARIANTS = ("vanilla", "guided")
 
 
 @rank_zero_only
@@ -43,9 +56,13 @@ class EvalResults:
             {variant: metrics dict}}, or None.
         want_trajectories: set by RerunTrajectoryCallback (at setup) so that the sampler
             keeps the ODE trajectories it records.
+        plan: set by GuidedSamplingCallback at setup: what each evaluation will sample
+            {"objects": at most this many}, so that the callbacks reading its samples can
+            check their settings before training; or None.
     """
 
     def __init__(self) -> None:
+        self.plan: dict | None = None
         self.samples: dict | None = None
         self.simulations: dict | None = None
         self.want_trajectories = False

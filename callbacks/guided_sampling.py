@@ -19,12 +19,38 @@ import lightning as L
 import torch
 from lightning.pytorch.utilities import rank_zero_warn
 
+from data_modules.checks import SPLITS
 from effgrasp.energy import PhysicsEnergy
+from effgrasp.errors import ConfigError
 from effgrasp.io.grasps import hand_record, load_object, save_grasps
 
-from .common import announce, due, guarded, run_dir, shared_results
+from .common import announce, check_choice, check_int, due, guarded, run_dir, setting_error, shared_results
 
 __all__ = ["GuidedSamplingCallback"]
+
+
+def _checked_urdf(key: str, path: str | None) -> str | None:
+    """`hand_urdf` with `~` expanded, if it names a file (the hand is built at the first
+    evaluation, epochs in)."""
+    if path is None:
+        return None
+    expanded = Path(str(path)).expanduser()
+    if not expanded.is_file():
+        raise setting_error(key, str(path), "a hand URDF file or null; there is no such file")
+    return str(expanded)
+
+
+def _check_guidance(guidance: Callable | None) -> None:
+    """Build the guidance once with a stand-in energy, so that a setting out of range
+    (guidance.scale=-1) fails now. The sampler builds it with each object's energy."""
+    if guidance is None:
+        return
+    if not callable(guidance):
+        raise setting_error("guidance", guidance, "a guidance factory (a config with _partial_: true) or null")
+    try:
+        guidance(lambda x: x.sum(-1))
+    except ConfigError as exc:  # messages start with the argument's name: make it the key
+        raise ConfigError(f"guidance.{exc}") from exc
 
 
 class GuidedSamplingCallback(L.Callback):
@@ -32,7 +58,7 @@ class GuidedSamplingCallback(L.Callback):
 
     Args:
         every_n_epochs: run on epochs N, 2N, ... and the last one (0: never).
-        split: the DataModule split whose objects are sampled.
+        split: the DataModule split whose objects are sampled ("train", "val" or "test").
         max_objects: how many of its objects (`objects()` order: each object at its
             smallest scale by name, then the other scales).
         grasps_per_object: grasps per object and variant.
@@ -45,21 +71,37 @@ class GuidedSamplingCallback(L.Callback):
         seed: sampling seed (fixed, so epochs are comparable).
         keep_trajectories: keep ODE trajectories (set automatically when a
             `RerunTrajectoryCallback` asks for them through `shared_results`).
+
+    Raises:
+        ConfigError: a setting out of range (an unknown split, a count < 1, a missing
+            `hand_urdf`, a guidance argument), naming its config key; at `setup`, a split
+            without grasps or an nfe the model's sampler does not take.
     """
+
+    #: Where conf/callbacks/guided_sampling.yaml puts it: the prefix of the keys in messages.
+    config_key = "callbacks.guided_sampling"
 
     def __init__(self, every_n_epochs: int = 5, split: str = "val", max_objects: int = 4, grasps_per_object: int = 8,
                  guidance: Callable | None = None, energy: PhysicsEnergy | None = None, nfe: int | None = None,
                  n_surface_points: int = 1024, hand_urdf: str | None = None, seed: int = 0,
                  keep_trajectories: bool = False) -> None:
         super().__init__()
-        if grasps_per_object < 1 or max_objects < 1:
-            raise ValueError(f"grasps_per_object and max_objects must be >= 1, got {grasps_per_object}, {max_objects}")
-        self.every_n_epochs, self.split = int(every_n_epochs), split
-        self.max_objects, self.grasps_per_object = int(max_objects), int(grasps_per_object)
+        key = self.config_key
+        # Checked here, not at the first evaluation: that comes epochs into training, and
+        # its failure would only be warned about (`guarded`).
+        self.every_n_epochs = check_int(f"{key}.every_n_epochs", every_n_epochs, 0)
+        self.split = check_choice(f"{key}.split", split, SPLITS)
+        self.max_objects = check_int(f"{key}.max_objects", max_objects, 1)
+        self.grasps_per_object = check_int(f"{key}.grasps_per_object", grasps_per_object, 1)
+        # None is the module's nfe; 0 must not fall back to it silently (`sampler(nfe=0)`).
+        self.nfe = None if nfe is None else check_int(f"{key}.nfe", nfe, 1)
+        self.n_surface_points = check_int(f"{key}.n_surface_points", n_surface_points, 1)
+        self.seed = check_int(f"{key}.seed", seed, 0)
+        self.hand_urdf = _checked_urdf(f"{key}.hand_urdf", hand_urdf)
+        _check_guidance(guidance)
         self.variants = {"vanilla": None} | ({"guided": guidance} if guidance is not None else {})
         self.energy = energy or PhysicsEnergy()
-        self.nfe, self.n_surface_points, self.hand_urdf = nfe, int(n_surface_points), hand_urdf
-        self.seed, self.keep_trajectories = int(seed), bool(keep_trajectories)
+        self.keep_trajectories = bool(keep_trajectories)
         self.latest: dict | None = None
         self._hand = None
         self._objects: dict[str, object] = {}
@@ -77,6 +119,8 @@ class GuidedSamplingCallback(L.Callback):
         return self._objects[entry["name"]].to(device)
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        self._check_against(getattr(trainer, "datamodule", None), pl_module)
+        shared_results(trainer).plan = {"objects": self.max_objects}
         # The DGA datasets' states are poses of DGA's URDF hand; posed on the MJCF hand
         # they put the thumb and the wrist elsewhere, and every val/ figure is of other grasps.
         dm = getattr(trainer, "datamodule", None)
@@ -88,6 +132,19 @@ class GuidedSamplingCallback(L.Callback):
                            f"grasp files say whose states they are, so they are not simulated. Set "
                            f"callbacks.guided_sampling.hand_urdf to DGA's URDF for the energies "
                            f"(docs/datasets.md, 'Hand convention')")
+
+    def _check_against(self, dm: object, pl_module: object) -> None:
+        """The settings that need the data and the model: a split with grasps (the
+        DataModule has read its files before the callbacks' `setup`), and an nfe the
+        model's sampler takes (a DDPM's respaced steps are at most its num_steps)."""
+        datasets = getattr(dm, "datasets", None) or {}
+        if self.split in datasets and len(datasets[self.split]) == 0:
+            raise setting_error(f"{self.config_key}.split", self.split,
+                                f"a split with grasps; {type(dm).__name__}'s {self.split} split has none")
+        num_steps = getattr(getattr(pl_module, "diffusion", None), "num_steps", None)
+        if self.nfe is not None and num_steps is not None and self.nfe > num_steps:
+            raise setting_error(f"{self.config_key}.nfe", self.nfe,
+                                f"an integer in [1, {num_steps}] (the DDPM's model.num_steps)")
 
     @torch.no_grad()
     @guarded("guided_sampling")

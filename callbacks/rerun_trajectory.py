@@ -13,9 +13,9 @@ from __future__ import annotations
 import lightning as L
 import torch
 
-from effgrasp.viz import write_trajectory_recording
+from effgrasp.viz import MODES, write_trajectory_recording
 
-from .common import guarded, run_dir, shared_results
+from .common import VARIANTS, check_choice, check_int, guarded, run_dir, setting_error, shared_results
 
 __all__ = ["RerunTrajectoryCallback"]
 
@@ -28,17 +28,41 @@ class RerunTrajectoryCallback(L.Callback):
         object_index: which of the sampled objects.
         n_grasps: how many of its grasps.
         mode: "points" (hand surface points; small files) or "mesh" (posed meshes).
+
+    Raises:
+        ConfigError: an unknown variant or mode, or a count out of range, naming its
+            config key; at the start of training, an `object_index` past the objects
+            `GuidedSamplingCallback` samples.
     """
 
-    def __init__(self, variants: tuple[str, ...] = ("vanilla", "guided"), object_index: int = 0, n_grasps: int = 4,
+    #: Where conf/callbacks/rerun_trajectory.yaml puts it: the prefix of the keys in messages.
+    config_key = "callbacks.rerun_trajectory"
+
+    def __init__(self, variants: tuple[str, ...] = VARIANTS, object_index: int = 0, n_grasps: int = 4,
                  mode: str = "points") -> None:
         super().__init__()
-        self.variants, self.object_index = tuple(variants), int(object_index)
-        self.n_grasps, self.mode = int(n_grasps), mode
+        key = self.config_key
+        # Checked here: the first recording comes epochs into training, and its failure
+        # would only be warned about (`guarded`).
+        if isinstance(variants, str):  # variants=guided: a one-name list, not its letters
+            variants = (variants,)
+        self.variants = tuple(check_choice(f"{key}.variants", v, VARIANTS) for v in variants)
+        self.object_index = check_int(f"{key}.object_index", object_index, 0)
+        self.n_grasps = check_int(f"{key}.n_grasps", n_grasps, 1)
+        self.mode = check_choice(f"{key}.mode", mode, MODES)
         self.written: list = []
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
         shared_results(trainer).want_trajectories = True  # the sampler keeps its trajectories
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # After every callback's setup, so the sampling callback has said what it samples
+        # (whatever the order of the callbacks).
+        plan = shared_results(trainer).plan
+        if plan is not None and self.object_index >= plan["objects"]:
+            raise setting_error(f"{self.config_key}.object_index", self.object_index,
+                                f"an integer in [0, {plan['objects'] - 1}] (the objects sampled: "
+                                f"callbacks.guided_sampling.max_objects={plan['objects']})")
 
     @torch.no_grad()
     @guarded("rerun_trajectory")

@@ -53,6 +53,7 @@ from .bounds import BOUNDS, bounds_states, normalization_bounds, resolve_bounds
 from .checks import SPLITS, check_meshes, check_splits, empty_split_error
 from .dataset import POINT_SCALES, EpochSampler, GraspDataset, collate_grasps, scale_factor
 from .entries import ObjectEntry, object_entries
+from .settings import check_choice, check_int, setting_error
 from .splits import split_indices, split_lists
 
 __all__ = ["GraspDataModule", "GraspDataset", "EpochSampler", "DatasetError", "ObjectEntry", "ROTATION_MODES",
@@ -121,23 +122,24 @@ class GraspDataModule(L.LightningDataModule):
         super().__init__()
         if hand_convention is not None:
             if hand_convention not in HAND_CONVENTIONS:
-                raise ConfigError(f"data.hand_convention must be one of {HAND_CONVENTIONS} or null, "
-                                  f"got {hand_convention!r}")
+                raise setting_error("data.hand_convention", hand_convention,
+                                    f"one of {', '.join(HAND_CONVENTIONS)} or null")
             self.hand_convention = hand_convention  # files in this layout made on another hand
-        if int(grasps_per_cloud) < 1:
-            raise ConfigError(f"data.grasps_per_cloud must be >= 1, got {grasps_per_cloud}")
-        if int(grasps_per_cloud) > 1 and rotation != "state":
+        # The rotation first: the grasps_per_cloud message below reads as if it were valid.
+        check_choice("data.rotation", rotation, ROTATION_MODES)
+        check_int("data.grasps_per_cloud", grasps_per_cloud, 1)
+        if grasps_per_cloud > 1 and rotation != "state":
             raise ConfigError(f"data.grasps_per_cloud={grasps_per_cloud} needs data.rotation=state: with "
                               f"rotation={rotation!r} each grasp's cloud is rotated differently and cannot be shared")
-        if rotation not in ROTATION_MODES:
-            raise ConfigError(f"data.rotation must be one of {ROTATION_MODES}, got {rotation!r}")
         bounds = resolve_bounds(bounds, self.default_bounds, self.hand_convention)
-        if val_split not in SPLITS:
-            raise ConfigError(f"data.val_split must be one of {SPLITS}, got {val_split!r}")
-        if int(num_points) < 1 or int(batch_size) < 1:
-            raise ConfigError(f"num_points and batch_size must be >= 1, got {num_points}, {batch_size}")
-        if max_grasps_per_object is not None and int(max_grasps_per_object) < 1:
-            raise ConfigError(f"data.max_grasps_per_object must be >= 1 or null, got {max_grasps_per_object}")
+        check_choice("data.val_split", val_split, SPLITS)
+        check_int("data.num_points", num_points, 1)
+        check_int("data.batch_size", batch_size, 1)
+        if eval_batch_size is not None:  # 0 would read as "unset" below
+            check_int("data.eval_batch_size", eval_batch_size, 1)
+        check_int("data.num_workers", num_workers, 0)
+        if max_grasps_per_object is not None:
+            check_int("data.max_grasps_per_object", max_grasps_per_object, 1)
         # Absolute (not resolved: a symlinked dataset folder keeps the name the user gave).
         self.root = Path(os.path.abspath(Path(root).expanduser())) if root is not None else None
         self.num_points = int(num_points)

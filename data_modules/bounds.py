@@ -25,6 +25,8 @@ from effgrasp.hand.normalization import (
 )
 from effgrasp.hand.rotation import rot6d_to_matrix
 
+from .settings import check_choice
+
 __all__ = ["BOUNDS", "bounds_states", "normalization_bounds", "object_frame_states", "resolve_bounds"]
 
 BOUNDS = ("hand", "dga", "data")
@@ -47,8 +49,7 @@ def resolve_bounds(bounds: str | None, default_bounds: str, hand_convention: str
     # DGA's fixed bounds hold its URDF's joint ranges (the last thumb joint in [0, 1]):
     # states of the simulated hand (THJ0 in [-1.571, 0]) take the hand's own limits.
     bounds = bounds or ("hand" if hand_convention == "gymnasium_mjcf" else default_bounds)
-    if bounds not in BOUNDS:
-        raise ConfigError(f"data.bounds must be one of {BOUNDS}, got {bounds!r}")
+    check_choice("data.bounds", bounds, BOUNDS)
     if bounds == "dga" and hand_convention == "gymnasium_mjcf":
         raise ConfigError("data.bounds=dga holds DGA's URDF joint ranges (its last thumb joint in [0, 1], the "
                           "simulated hand's in [-1.571, 0]), and the sampler clamps into them; states of the "

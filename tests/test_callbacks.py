@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import logging
+from types import SimpleNamespace
 
 import lightning as L
 import pytest
@@ -14,6 +15,7 @@ from test_data_modules import write_fixture
 from callbacks import GuidedSamplingCallback, RerunTrajectoryCallback, SimulationEvalCallback
 from data_modules.dexgraspnet import DexGraspNetDataModule
 from effgrasp.energy import PhysicsEnergy
+from effgrasp.errors import ConfigError
 from effgrasp.flow import EnergyFieldGuidance
 from effgrasp.io.grasps import load_grasps, save_grasps
 from effgrasp.modules import FlowMatchingModule
@@ -89,8 +91,6 @@ def test_simulation_callback_logs_paper_metrics(tmp_path, data_root) -> None:
 def test_grasps_of_another_hand_are_not_simulated_and_dga_states_on_the_mjcf_hand_are_flagged(tmp_path) -> None:
     """Bugs: with hand_urdf (DGA's datasets) every evaluation epoch failed in the evaluator
     with the same error; without it the DGA states were posed on the MJCF hand silently."""
-    from types import SimpleNamespace
-
     from effgrasp.sim.evaluate import SIMULATED_HAND
 
     def samples(name: str) -> dict:  # a grasp file whose states pose hand `name`
@@ -105,12 +105,64 @@ def test_grasps_of_another_hand_are_not_simulated_and_dga_states_on_the_mjcf_han
         assert not sim._simulable(samples("shadowhand"))
     assert not sim._simulable(samples("shadowhand"))  # warned once per run, not every epoch
 
-    trainer = SimpleNamespace(datamodule=SimpleNamespace(hand_convention="dga_urdf"))
+    trainer = _StubTrainer(SimpleNamespace(hand_convention="dga_urdf"))
     with pytest.warns(UserWarning, match="DGA's ShadowHand URDF convention"):
         _sampling().setup(trainer, None, "fit")
     import warnings
 
+    urdf = tmp_path / "dga.urdf"
+    urdf.write_text("<robot/>")  # only named here: the hand is built at the first evaluation
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        _sampling(hand_urdf="dga.urdf").setup(trainer, None, "fit")  # the user said which hand
-        _sampling().setup(SimpleNamespace(datamodule=SimpleNamespace(hand_convention="gymnasium_mjcf")), None, "fit")
+        _sampling(hand_urdf=str(urdf)).setup(trainer, None, "fit")  # the user said which hand
+        _sampling().setup(_StubTrainer(SimpleNamespace(hand_convention="gymnasium_mjcf")), None, "fit")
+
+
+class _StubTrainer:
+    """What the callbacks' `setup` reads of a trainer (weak-referenceable, as a Trainer is,
+    for `shared_results`)."""
+
+    def __init__(self, datamodule: object = None) -> None:
+        self.datamodule = datamodule
+
+
+_G, _R = "callbacks.guided_sampling", "callbacks.rerun_trajectory"
+_BAD_SETTINGS = [
+    (GuidedSamplingCallback, {"split": "tset"}, f"{_G}.split='tset': expected one of train, val, test"),
+    (GuidedSamplingCallback, {"nfe": 0}, f"{_G}.nfe=0: expected an integer >= 1"),
+    (GuidedSamplingCallback, {"max_objects": 2.5}, f"{_G}.max_objects=2.5: expected an integer >= 1"),
+    (GuidedSamplingCallback, {"grasps_per_object": 0}, f"{_G}.grasps_per_object=0: expected an integer >= 1"),
+    (GuidedSamplingCallback, {"every_n_epochs": -1}, f"{_G}.every_n_epochs=-1: expected an integer >= 0"),
+    (GuidedSamplingCallback, {"n_surface_points": 0}, f"{_G}.n_surface_points=0: expected an integer >= 1"),
+    (GuidedSamplingCallback, {"hand_urdf": "/no/such/hand.urdf"},
+     f"{_G}.hand_urdf='/no/such/hand.urdf': expected a hand URDF file or null; there is no such file"),
+    (GuidedSamplingCallback, {"guidance": functools.partial(EnergyFieldGuidance, tau=0.0)},
+     "guidance.tau must be finite and > 0 (e.g. 0.01..1), got 0.0"),
+    (RerunTrajectoryCallback, {"variants": ["vanilla", "guidded"]},
+     f"{_R}.variants='guidded': expected one of vanilla, guided"),
+    (RerunTrajectoryCallback, {"mode": "mesh3d"}, f"{_R}.mode='mesh3d': expected one of mesh, points"),
+    (RerunTrajectoryCallback, {"n_grasps": 0}, f"{_R}.n_grasps=0: expected an integer >= 1"),
+    (RerunTrajectoryCallback, {"object_index": -1}, f"{_R}.object_index=-1: expected an integer >= 0"),
+]
+
+
+@pytest.mark.parametrize("cls, kwargs, message", _BAD_SETTINGS, ids=[str(k) for _, k, _ in _BAD_SETTINGS])
+def test_bad_settings_are_refused_when_the_callback_is_built(cls, kwargs: dict, message: str) -> None:
+    """Bug: a typo surfaced at the first evaluation (epochs in) as a warning with a bare KeyError."""
+    with pytest.raises(ConfigError) as error:
+        cls(**kwargs)
+    assert str(error.value) == message
+
+
+def test_settings_that_need_the_data_or_the_model_are_refused_before_training(tmp_path, data_root) -> None:
+    no_test_grasps = SimpleNamespace(datasets={"train": [0], "val": [0], "test": []})
+    with pytest.raises(ConfigError, match=r"callbacks.guided_sampling.split='test': expected a split with grasps"):
+        _sampling(split="test").setup(_StubTrainer(no_test_grasps), None, "fit")
+    ddpm = SimpleNamespace(diffusion=SimpleNamespace(num_steps=10))
+    with pytest.raises(ConfigError, match=r"callbacks.guided_sampling.nfe=20: expected an integer in \[1, 10\]"):
+        _sampling(nfe=20).setup(_StubTrainer(), ddpm, "fit")
+    # object_index against the objects sampled, whatever the order of the callbacks; raised
+    # by fit (an evaluation's error would only be warned about)
+    rerun = RerunTrajectoryCallback(object_index=1)
+    with pytest.raises(ConfigError, match=r"rerun_trajectory.object_index=1: expected an integer in \[0, 0\]"):
+        _fit(tmp_path, data_root, [rerun, _sampling()])

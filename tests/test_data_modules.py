@@ -277,6 +277,26 @@ def test_bad_options_raise() -> None:
         DexGraspNetDataModule(root=".", bounds="minmax")
 
 
+@pytest.mark.parametrize("kwargs, message", [
+    # the rotation first: "grasps_per_cloud=4 needs data.rotation=state" read as if 'foo' were a rotation
+    ({"rotation": "foo", "grasps_per_cloud": 4}, "data.rotation='foo': expected one of state, object"),
+    ({"batch_size": 0}, "data.batch_size=0: expected an integer >= 1"),
+    ({"num_points": 0}, "data.num_points=0: expected an integer >= 1"),
+    ({"num_points": 256.5}, "data.num_points=256.5: expected an integer >= 1"),
+    ({"eval_batch_size": 0}, "data.eval_batch_size=0: expected an integer >= 1"),
+    ({"num_workers": -1}, "data.num_workers=-1: expected an integer >= 0"),
+    ({"grasps_per_cloud": 0}, "data.grasps_per_cloud=0: expected an integer >= 1"),
+    ({"max_grasps_per_object": 0}, "data.max_grasps_per_object=0: expected an integer >= 1"),
+    ({"bounds": "minmax"}, "data.bounds='minmax': expected one of hand, dga, data"),
+    ({"val_split": "tset"}, "data.val_split='tset': expected one of train, val, test"),
+    ({"hand_convention": "mjcf"}, "data.hand_convention='mjcf': expected one of dga_urdf, gymnasium_mjcf or null"),
+])
+def test_bad_settings_name_the_full_key_and_only_the_bad_value(kwargs: dict, message: str) -> None:
+    with pytest.raises(ConfigError) as error:
+        DexGraspNetDataModule(root=".", **kwargs)
+    assert str(error.value) == message
+
+
 # ---------------------------------------------------------------- scale, mesh and split checks
 def _edit_grasps(path, fn) -> None:
     data = torch.load(path, weights_only=False)

@@ -1,4 +1,4 @@
-# Several GPUs on one node (DistributedDataParallel).
+# Several GPUs on one node (DistributedDataParallel); the other options as in cpu.yaml.
 defaults:
   - cpu
 accelerator: gpu
