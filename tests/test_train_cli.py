@@ -1,9 +1,12 @@
 """effgrasp-train's run bookkeeping: sweeps that go on past a failed job, `ckpt_path=last`
-per sweep job, finished runs, checkpoints on evaluation metrics, the last evaluation."""
+per sweep job and per chosen run directory, finished runs, checkpoints on evaluation
+metrics, the last evaluation, interrupts."""
 
 from __future__ import annotations
 
+import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +17,7 @@ import lightning as L
 import pytest
 import torch
 from lightning.pytorch.demos.boring_classes import BoringModel
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 from test_config import _compose
 
 from callbacks import ModelCheckpoint
@@ -22,7 +25,7 @@ from callbacks.common import due
 from effgrasp.cli.config import find_last_checkpoint, run_identity
 from effgrasp.cli.errors import UserError
 from effgrasp.cli.sweep import FAILURE_FILE, collect_rows
-from effgrasp.cli.train import _check_guidance, _check_left_to_train
+from effgrasp.cli.train import _check_guidance, _check_left_to_train, interrupted_message, train
 
 BIN = Path(sys.executable).parent
 
@@ -64,6 +67,26 @@ def test_last_checkpoint_of_a_sweep_job_is_its_own_run(tmp_path) -> None:
     assert find_last_checkpoint(tmp_path / "logs", "t").parent.parent.name == "0"  # no sweep: the newest
     with pytest.raises(FileNotFoundError, match="from a run with this job's overrides \\(seed=2\\)"):
         find_last_checkpoint(tmp_path / "logs", "t", ["seed=2"])
+
+
+def test_last_checkpoint_of_a_run_in_a_chosen_directory_is_its_own(tmp_path) -> None:
+    """Walkthrough: `ckpt_path=last hydra.run.dir=custom2` resumed logs/<task>/runs/<date>/,
+    another run, with exit status 0 and an INFO line."""
+    logs = tmp_path / "logs"
+    newest = _run(logs / "t" / "runs", "newest", ["seed=0"], 300)
+    own = _run(tmp_path, "custom1", ["seed=0"], 100)
+    # Its own last.ckpt, not the task's newest: the same command again goes on in place.
+    assert find_last_checkpoint(logs, "t", run_dir=tmp_path / "custom1", chosen=True) == own
+    assert find_last_checkpoint(logs, "t", run_dir=tmp_path / "custom1", chosen=False) == own
+    with pytest.raises(FileNotFoundError, match=f"no last.ckpt in this run's directory \\(looked for "
+                                                f"{tmp_path}/custom2/checkpoints/last.ckpt.*pass ckpt_path=<file>"):
+        find_last_checkpoint(logs, "t", run_dir=tmp_path / "custom2", chosen=True)
+    # The default run directories (a new one under logs/<task>/runs): the task's newest, as before.
+    assert find_last_checkpoint(logs, "t", run_dir=logs / "t" / "runs" / "new", chosen=False) == newest
+    # Without Hydra (the Python API, tests) no directory counts as chosen.
+    from effgrasp.cli.config import chosen_run_dir
+
+    assert not chosen_run_dir(tmp_path / "custom2", logs, "t")
 
 
 def _checkpoint(completed: int, last_batch: bool, steps: int) -> dict:
@@ -161,8 +184,8 @@ class _CtrlC(L.Callback):
             raise KeyboardInterrupt
 
 
-def _interrupted(tmp_path: Path, ctrl_c: _CtrlC) -> L.Trainer:
-    trainer = L.Trainer(max_epochs=4, limit_train_batches=2, limit_val_batches=1, logger=False,
+def _interrupted(tmp_path: Path, ctrl_c: _CtrlC, max_epochs: int = 4) -> L.Trainer:
+    trainer = L.Trainer(max_epochs=max_epochs, limit_train_batches=2, limit_val_batches=1, logger=False,
                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
                         callbacks=[ctrl_c, ModelCheckpoint(dirpath=tmp_path, save_last=True)],
                         default_root_dir=tmp_path)
@@ -175,8 +198,6 @@ def _interrupted(tmp_path: Path, ctrl_c: _CtrlC) -> L.Trainer:
 def test_an_interrupted_run_says_which_checkpoint_it_keeps(tmp_path) -> None:
     """Bug: Ctrl-C ended effgrasp-train with Lightning's "attempting graceful shutdown" and
     no word on what was kept; and in the evaluation after an epoch it lost that epoch."""
-    from effgrasp.cli.train import interrupted_message
-
     in_validation = _interrupted(tmp_path / "a", _CtrlC(1))
     message = interrupted_message(in_validation)
     assert "epoch 1, step 4" in message and str(tmp_path / "a" / "last.ckpt") in message
@@ -189,3 +210,59 @@ def test_an_interrupted_run_says_which_checkpoint_it_keeps(tmp_path) -> None:
     assert torch.load(tmp_path / "b" / "last.ckpt", weights_only=False)["global_step"] == 2
 
     assert "no checkpoint was written yet" in interrupted_message(_interrupted(tmp_path / "c", _CtrlC(0, batch=1)))
+
+
+class _SigtermInLastValidation(L.Callback):
+    """Sends this process SIGTERM in the validation after the last epoch (as `timeout` or a
+    job scheduler does while the evaluation callbacks run)."""
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if not trainer.sanity_checking and trainer.current_epoch + 1 == trainer.max_epochs:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+
+def test_an_interrupt_in_the_last_validation_says_training_had_finished(tmp_path) -> None:
+    """Walkthrough: SIGTERM in the last validation of a 1-epoch run advised `ckpt_path=last`,
+    which was then refused: "has finished 1 epochs ... nothing left to train"."""
+    message = interrupted_message(_interrupted(tmp_path / "a", _CtrlC(1), max_epochs=2))
+    assert "after training had finished (2 epochs and trainer.max_epochs=2)" in message
+    assert "only the final validation was cut" in message and "raise trainer.max_epochs" in message
+    trainer = L.Trainer(max_epochs=1, limit_train_batches=2, limit_val_batches=1, logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                        callbacks=[_SigtermInLastValidation(), ModelCheckpoint(dirpath=tmp_path / "b", save_last=True)],
+                        default_root_dir=tmp_path)
+    with pytest.raises(SystemExit):
+        trainer.fit(BoringModel())
+    assert trainer.interrupted and "after training had finished (1 epoch and" in interrupted_message(trainer)
+
+
+def test_a_run_interrupted_after_training_writes_its_summary_and_resumes_in_place_as_advised(tmp_path,
+                                                                                             capsys) -> None:
+    """The walkthrough's run: SIGTERM in the last validation wrote no train_summary.json; and
+    `ckpt_path=last` in a chosen run directory resumed another run (here the newest of logs/)."""
+    from test_train_refusals import TINY
+
+    run = tmp_path / "custom1"
+    other = tmp_path / "logs" / "quickstart" / "runs" / "other" / "checkpoints" / "last.ckpt"
+    other.parent.mkdir(parents=True)
+    other.write_bytes(b"another run's, newer")
+    cfg = _compose("train", [*TINY, "+callbacks.sigterm._target_=test_train_cli._SigtermInLastValidation"], tmp_path)
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(run)
+    with pytest.raises(SystemExit) as stop:
+        train(cfg)
+    assert stop.value.code == 130
+    err = capsys.readouterr().err
+    assert f"after training had finished (1 epoch and trainer.max_epochs=1): {run}/checkpoints/last.ckpt" in err
+    summary = json.loads((run / "train_summary.json").read_text())
+    assert summary["global_step"] == 2 and summary["last_checkpoint"] == str(run / "checkpoints" / "last.ckpt")
+    assert "final validation" in summary["interrupted"]
+    # The advice: raise trainer.max_epochs and pass ckpt_path=last.
+    cfg = _compose("train", [*TINY, "trainer.max_epochs=2", "ckpt_path=last"], tmp_path)
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(run)
+    summary = train(cfg)
+    out = capsys.readouterr().out
+    assert summary["resumed_from"] == str(run / "checkpoints" / "last.ckpt") and summary["global_step"] == 4
+    assert f"effgrasp-train: resuming from {run}/checkpoints/last.ckpt (trained 1 epoch, 2 steps)" in out
+    assert f"resumed_from                 {run}/checkpoints/last.ckpt" in out

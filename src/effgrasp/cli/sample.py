@@ -21,12 +21,11 @@ from omegaconf import DictConfig
 
 from ..atomic import atomic_write_bytes
 from ..errors import ConfigError
-from .config import CONF_DIR, register_resolvers
+from .config import CONF_DIR, end_refused_job, note_job_start, note_launch, register_resolvers
 from .errors import USER_ERRORS, UserError, one_line, unwrap_instantiation_error
 from .sample_inputs import checkpoint_path, object_entries, object_points
 from .sample_parts import build_hand, build_section, calls_kernel, check_evaluable, check_for_kind, check_guidance
 from .sample_settings import check_settings, output_paths
-from .sweep import end_job
 
 __all__ = ["main", "sample"]
 
@@ -247,15 +246,19 @@ def _print(summary: dict) -> None:
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="sample")
 def _hydra_main(cfg: DictConfig) -> None:
-    """The Hydra job: `sample(cfg)`; a user error ends it as one line (`end_job`: exit 2, a sweep goes on)."""
+    """The Hydra job: `sample(cfg)`; a user error ends it as one line (`end_refused_job`: exit 2,
+    a sweep goes on; the run directory goes where it holds nothing but Hydra's files)."""
+    log_name = f"{cfg.task_name}.log"  # conf/hydra/default.yaml: ${hydra.runtime.output_dir}/${task_name}.log
+    note_job_start(cfg.paths.output_dir, log_name)
     try:
         sample(cfg)
     except USER_ERRORS as exc:  # bad settings or input, wherever found: one line, exit 2 (a sweep goes on)
-        end_job("effgrasp-sample", exc, cfg.paths.output_dir)
+        end_refused_job("effgrasp-sample", exc, cfg.paths.output_dir, log_name)
 
 
 def main() -> None:
     """Console entry point."""
+    note_launch(sys.argv[1:])
     _hydra_main()
 
 

@@ -3,10 +3,13 @@
     effgrasp-train experiment=quickstart
     effgrasp-train data=multidex data.root=/data/MultiDex_UR trainer=gpu
     effgrasp-train ckpt_path=last            # resume the newest run of this task
+    effgrasp-train ckpt_path=last hydra.run.dir=runs/a   # resume runs/a's own checkpoint
     effgrasp-train -m experiment=synthetic_small,ddpm_baseline   # sweep; hydra/launcher=parallel for joblib
 
 Problems found before training (missing data, unreadable or incompatible checkpoint,
-bad option) end the run with one line on stderr and exit status 2.
+bad option) end the run with one line on stderr and exit status 2, removing the run
+directory Hydra made for it where it holds nothing else. In a sweep every job runs: a
+refused one, or one that raised, is a `failed:` row of the sweep's summary table.
 """
 
 from __future__ import annotations
@@ -18,127 +21,50 @@ from pathlib import Path
 
 import hydra
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from ..errors import ConfigError
-from .config import CONF_DIR, find_last_checkpoint, project_fallback, register_resolvers
+from .config import CONF_DIR, end_failed_sweep_job, end_refused_job, note_job_start, note_launch, register_resolvers
 from .errors import USER_ERRORS, UserError, unwrap_instantiation_error
-from .sweep import end_job, in_multirun
+from .resume import (_check_left_to_train, _limit_reached, _resume_point, _trained_so_far, initialise_from,
+                     resolve_checkpoint)
+from .sweep import in_multirun
 
 __all__ = ["main", "train", "resolve_checkpoint"]
 
 register_resolvers()
 
 
-def resolve_checkpoint(cfg: DictConfig, model) -> str | None:
-    """`ckpt_path` as a checked path: "last" finds the newest; a path must be a
-    readable effgrasp checkpoint of this model's kind and network, with epochs or steps
-    left to train.
-
-    Raises:
-        UserError: with a one-line explanation.
-    """
-    ckpt = cfg.get("ckpt_path")
-    if ckpt in (None, ""):
-        return None
-    if ckpt == "last":
-        try:
-            # A sweep job resumes the run made with its own overrides, not the newest of all.
-            ckpt = find_last_checkpoint(cfg.paths.log_dir, cfg.task_name, _job_overrides() if in_multirun() else None)
-        except FileNotFoundError as exc:
-            raise UserError(str(exc)) from exc
-    path = Path(str(ckpt)).expanduser()
-    if not path.is_file():
-        raise UserError(f"ckpt_path={path}: no such file (give a last.ckpt from logs/<task>/runs/.../checkpoints, "
-                        f"or ckpt_path=last)")
-    data = _checked_checkpoint(path, model, "ckpt_path")
-    _check_left_to_train(cfg, path, data)
-    return str(path)
+def _whole(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _checked_checkpoint(path: Path, model, option: str) -> dict:
-    """The checkpoint at `path`, loaded, if it is an effgrasp checkpoint of `model`'s kind
-    and network; else a UserError naming `option` (ckpt_path or init_from)."""
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise UserError(f"{option}={path}: not a readable checkpoint ({exc.__class__.__name__})") from exc
-    meta = data.get("effgrasp", {}) if isinstance(data, dict) else {}
-    if not meta:
-        raise UserError(f"{option}={path}: not an effgrasp checkpoint")
-    if meta.get("kind") != model.kind:
-        raise UserError(f"{option}={path} holds a '{meta.get('kind')}' model but model={model.kind}; "
-                        f"use the matching model config (eff_fm for flow, ddpm for ddpm)")
-    if meta.get("net_config") != model.net_config:
-        raise UserError(f"{option}={path} was trained with another network config than model.net "
-                        f"(e.g. a different preset or data.rotation); use the config it was trained with")
-    return data
-
-
-def _check_left_to_train(cfg: DictConfig, path: Path, data: dict) -> None:
-    """Refuse to resume a run that the trainer's limits say is already finished.
-
-    Lightning would raise deep in `fit` (a checkpoint past `max_epochs`) or train nothing
-    and write no checkpoint (one at `max_epochs`), so say which limit to raise instead.
-    """
-    trainer = cfg.get("trainer") or {}
-    # A checkpoint written at the end of an epoch (every one of ours) was saved before
-    # Lightning counted that epoch as completed: its last batch tells.
-    try:
-        fit = data["loops"]["fit_loop"]
-        epochs = int(fit["epoch_progress"]["current"]["completed"]) + int(
-            bool(fit["epoch_loop.batch_progress"]["is_last_batch"]))
-    except (KeyError, TypeError):
-        epochs = int(data.get("epoch", -1)) + 1
-    steps = int(data.get("global_step", 0))
-    max_epochs, max_steps = trainer.get("max_epochs"), trainer.get("max_steps")
-    if max_epochs is not None and 0 < int(max_epochs) <= epochs:
-        raise UserError(f"ckpt_path={path} has finished {epochs} epochs and trainer.max_epochs={max_epochs}: "
-                        f"nothing left to train; raise trainer.max_epochs to train further")
-    if max_steps is not None and 0 < int(max_steps) <= steps:
-        raise UserError(f"ckpt_path={path} has finished {steps} steps and trainer.max_steps={max_steps}: "
-                        f"nothing left to train; raise trainer.max_steps to train further")
-
-
-def _job_overrides() -> list[str]:
-    from hydra.core.hydra_config import HydraConfig
-
-    return list(HydraConfig.get().overrides.task)
-
-
-def initialise_from(cfg: DictConfig, model) -> str | None:
-    """`init_from`: copy a compatible checkpoint's weights into the model (fine-tuning).
-
-    Unlike `ckpt_path` (resume: epoch, optimiser and schedule continue), this starts a new
-    run from those weights. A missing `init_from` file is an error, as is another model
-    kind or network.
-    """
-    source = cfg.get("init_from")
-    if not source:
-        return None
-    # A shipped checkpoints/... (experiment=quickstart) is found when run from elsewhere.
-    path = project_fallback(Path(str(source)).expanduser(), Path(cfg.paths.root_dir))
-    if not path.is_file():
-        raise UserError(f"init_from={path}: no such file (give a checkpoint whose weights start the run)")
-    state = _checked_checkpoint(path, model, "init_from")["state_dict"]
-    weights = {k: v for k, v in state.items() if k.startswith(("net.", "ema."))}
-    missing, unexpected = model.load_state_dict(weights, strict=False)
-    missing = [k for k in missing if k.startswith("net.")]
-    if missing:
-        raise UserError(f"init_from={path}: the checkpoint lacks {len(missing)} network tensors (e.g. {missing[0]})")
-    if "lower" in state and "upper" in state:  # compared with the data's once setup has them
-        model.init_bounds = (state["lower"].detach().cpu(), state["upper"].detach().cpu(), str(path))
-    return str(path)
+#: Settings Lightning or the DataLoader take and then fail on deep inside `fit`
+#: (`max_epochs=abc`: a bare AssertionError; `data.num_workers=-1`: a DataLoader
+#: traceback) or train nothing with, ending with status 0 (`max_epochs=0`,
+#: `limit_train_batches=0`): (kind, whether a value is fine, what is expected).
+_LIMITS = {
+    "trainer.max_epochs": (int, lambda v: v == -1 or v >= 1, "an integer >= 1, or -1 (no limit)"),
+    "trainer.max_steps": (int, lambda v: v == -1 or v >= 1, "an integer >= 1, or -1 (no limit)"),
+    "trainer.check_val_every_n_epoch": (int, lambda v: v >= 1, "an integer >= 1, or null"),
+    "trainer.limit_train_batches": (float, lambda v: v > 0 and (_whole(v) or v <= 1),
+                                    "a number > 0 (a whole number of batches, or a fraction of the epoch up to 1.0)"),
+    "data.num_workers": (int, lambda v: v >= 0, "an integer >= 0 (0: load in the main process)"),
+    # The module checks its `nfe` too, but knows it by that bare name only.
+    "sampler.nfe": (int, lambda v: v >= 1, "an integer >= 1"),
+}
 
 
 def _check_trainer_limits(cfg: DictConfig) -> None:
-    """trainer.max_epochs / max_steps must be whole numbers (or null): Lightning takes
-    `max_epochs=abc` and fails with a bare AssertionError inside the fit loop."""
-    trainer = cfg.get("trainer") or {}
-    for key in ("max_epochs", "max_steps", "check_val_every_n_epoch"):
-        value = trainer.get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
-            raise UserError(f"trainer.{key} must be a whole number, got {value!r}")
+    """Refuse, before anything is built, a `_LIMITS` setting out of its range."""
+    for key, (kind, fine, expected) in _LIMITS.items():
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is None:
+            continue
+        if not (_whole(value) or kind is float and isinstance(value, float)):
+            raise UserError(f"{key} must be {'a whole number' if kind is int else 'a number'}, got {value!r}")
+        if not fine(value):
+            raise UserError(f"{key}={value!r}: expected {expected}")
 
 
 def _check_guidance(cfg: DictConfig, model) -> None:
@@ -163,11 +89,7 @@ def _check_guidance(cfg: DictConfig, model) -> None:
 
 
 def _callbacks(cfg: DictConfig) -> list:
-    out = []
-    for name, conf in (cfg.get("callbacks") or {}).items():
-        if conf is not None and "_target_" in conf:
-            out.append(hydra.utils.instantiate(conf))
-    return out
+    return [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None and "_target_" in c]
 
 
 def _loggers(cfg: DictConfig) -> list:
@@ -175,7 +97,8 @@ def _loggers(cfg: DictConfig) -> list:
 
 
 def train(cfg: DictConfig) -> dict:
-    """Build data, model, callbacks, loggers and trainer from `cfg`, then fit.
+    """Build data, model, callbacks, loggers and trainer from `cfg`, then fit. Settings are
+    checked before callbacks and loggers are built, so that a refusal leaves nothing behind.
 
     Returns:
         The final metrics (floats) and the paths of the run's outputs.
@@ -184,53 +107,92 @@ def train(cfg: DictConfig) -> dict:
 
     L.seed_everything(cfg.seed, workers=True)
     try:
+        _check_trainer_limits(cfg)
         datamodule = hydra.utils.instantiate(cfg.data)
         datamodule.check_files()
-        _check_trainer_limits(cfg)
         model = hydra.utils.instantiate(cfg.model)
+        model.check_optimizer("model.optimizer")
+        model.check_cloud_size(datamodule.num_points)
         _check_guidance(cfg, model)
-        ckpt_path = resolve_checkpoint(cfg, model)
-        init_path = None if ckpt_path else initialise_from(cfg, model)
-        callbacks, loggers = _callbacks(cfg), _loggers(cfg)
         if str(cfg.trainer.get("accelerator")) in ("gpu", "cuda") and not torch.cuda.is_available():
             raise UserError(f"trainer.accelerator={cfg.trainer.accelerator}: torch sees no CUDA GPU here "
                             f"(torch {torch.__version__}, torch.cuda.is_available() is False); use trainer=cpu")
+        resume = _resume_point(cfg, model)
+        ckpt_path = resume[0] if resume else None
+        init_path = None if ckpt_path else initialise_from(cfg, model)
+        callbacks, loggers = _callbacks(cfg), _loggers(cfg)
         trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     except Exception as exc:  # config and data problems: one clear line, not a traceback
         raise unwrap_instantiation_error(exc) from exc
 
+    if resume:
+        print(f"effgrasp-train: resuming from {resume[0]} (trained {resume[1]} epoch{'s' * (resume[1] != 1)}, "
+              f"{resume[2]} steps)", flush=True)
     start = time.perf_counter()
+    finished = None  # (epochs, steps) of a run interrupted once training had finished
     if cfg.get("train", True):
         try:
             trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
         except SystemExit:
-            if trainer.interrupted:  # Lightning turns Ctrl-C into sys.exit(1) after its own shutdown
-                print(interrupted_message(trainer), file=sys.stderr)
+            if not trainer.interrupted:
+                raise
+            # Lightning ends Ctrl-C (and SIGTERM) in a SystemExit after its own shutdown.
+            print(interrupted_message(trainer), file=sys.stderr, flush=True)
+            finished = _finished_training(trainer)
+            if finished is None:
                 raise SystemExit(130) from None
-            raise
-    if cfg.get("test", False):
+    if cfg.get("test", False) and finished is None:
         trainer.validate(model, datamodule=datamodule)
+    summary = _summary(cfg, trainer, time.perf_counter() - start, ckpt_path, init_path, finished)
     out_dir = Path(cfg.paths.output_dir)
-    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.as_tensor(v).numel() == 1}
-    ckpt_cb = getattr(trainer, "checkpoint_callback", None)
-    summary = {
-        "task": cfg.task_name,
-        "metrics": metrics,
-        "epochs": int(trainer.current_epoch),
-        "global_step": int(trainer.global_step),
-        "seconds": time.perf_counter() - start,
-        "run_dir": str(out_dir),
-        "resumed_from": ckpt_path,
-        "initialised_from": init_path,
-        "last_checkpoint": str(Path(ckpt_cb.dirpath) / "last.ckpt") if ckpt_cb and ckpt_cb.dirpath else None,
-        "best_checkpoint": (ckpt_cb.best_model_path or None) if ckpt_cb else None,
-        "tensorboard": str(out_dir / "tensorboard") if (out_dir / "tensorboard").exists() else None,
-        "rerun": " ".join(str(p) for p in sorted((out_dir / "rerun").glob("*.rrd"))) or None,
-    }
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     _print_summary(summary)
+    if finished is not None:
+        raise SystemExit(130)
     return summary
+
+
+def _summary(cfg: DictConfig, trainer, seconds: float, ckpt_path: str | None, init_path: str | None,
+             finished: tuple[int, int] | None) -> dict:
+    """The run's train_summary.json: metrics, counts and the outputs that exist."""
+    out_dir = Path(cfg.paths.output_dir)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.as_tensor(v).numel() == 1}
+    ckpt_cb = getattr(trainer, "checkpoint_callback", None)
+    # Only files that are there: a run that trained nothing named a last.ckpt it never wrote.
+    last = Path(ckpt_cb.dirpath) / "last.ckpt" if ckpt_cb and ckpt_cb.dirpath else None
+    best = Path(ckpt_cb.best_model_path) if ckpt_cb and ckpt_cb.best_model_path else None
+    epochs, steps = finished or (int(trainer.current_epoch), int(trainer.global_step))
+    return {
+        "task": cfg.task_name,
+        "metrics": metrics,
+        "epochs": epochs,
+        "global_step": steps,
+        "seconds": seconds,
+        "run_dir": str(out_dir),
+        "resumed_from": ckpt_path,
+        "initialised_from": init_path,
+        "last_checkpoint": str(last) if last is not None and last.is_file() else None,
+        "best_checkpoint": str(best) if best is not None and best.is_file() else None,
+        "tensorboard": str(out_dir / "tensorboard") if (out_dir / "tensorboard").exists() else None,
+        "rerun": " ".join(str(p) for p in sorted((out_dir / "rerun").glob("*.rrd"))) or None,
+        **({"interrupted": "in the final validation, after training had finished"} if finished else {}),
+    }
+
+
+def _finished_training(trainer) -> tuple[int, int] | None:
+    """(epochs, steps) of an interrupted run's last.ckpt where it has nothing left to train
+    (Ctrl-C or SIGTERM in the last validation), else None: `_check_left_to_train`'s count,
+    so that what is said of it is what a resume does."""
+    ckpt_cb = getattr(trainer, "checkpoint_callback", None)
+    last = Path(ckpt_cb.last_model_path) if ckpt_cb is not None and ckpt_cb.last_model_path else None
+    if last is None or not last.is_file():
+        return None
+    try:
+        epochs, steps = _trained_so_far(torch.load(last, map_location="cpu", weights_only=False))
+    except Exception:  # noqa: BLE001 - a checkpoint cut off by the interrupt: not finished
+        return None
+    return (epochs, steps) if _limit_reached(epochs, steps, trainer.max_epochs, trainer.max_steps) else None
 
 
 def interrupted_message(trainer) -> str:
@@ -241,6 +203,12 @@ def interrupted_message(trainer) -> str:
     if last is None or not last.is_file():
         return (f"effgrasp-train: interrupted at {where}; no checkpoint was written yet, so nothing of this run "
                 f"can be resumed")
+    finished = _finished_training(trainer)
+    if finished is not None:
+        limit = _limit_reached(*finished, trainer.max_epochs, trainer.max_steps)
+        return (f"effgrasp-train: interrupted at {where}, after training had finished ({limit[1]}): {last} is "
+                f"complete, only the final validation was cut (its metrics may be missing); the summary is "
+                f"written; to train further, raise {limit[0]} and pass ckpt_path=last")
     saved = getattr(ckpt_cb, "_last_global_step_saved", None)
     n = trainer.global_step - saved if saved is not None else 0
     lost = f" (step {saved}: the {n} step{'s' if n != 1 else ''} since {'are' if n != 1 else 'is'} not in it)" if n else ""
@@ -280,17 +248,25 @@ def _print_summary(summary: dict) -> None:
     for key, value in sorted(summary["metrics"].items()):
         if not table or key.count("/") < 2:
             print(f"  {key:<28} {value:10.4f}")
-    for key in ("run_dir", "last_checkpoint", "best_checkpoint", "tensorboard", "rerun"):
+    for key in ("run_dir", "resumed_from", "initialised_from", "last_checkpoint", "best_checkpoint", "tensorboard",
+                "rerun", "interrupted"):
         if summary.get(key):
             print(f"  {key:<28} {summary[key]}")
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
 def _hydra_main(cfg: DictConfig) -> float | None:
+    log_name = f"{cfg.task_name}.log"  # conf/hydra/default.yaml: ${hydra.runtime.output_dir}/${task_name}.log
+    note_job_start(cfg.paths.output_dir, log_name)
     try:
         summary = train(cfg)
     except USER_ERRORS as exc:
-        end_job("effgrasp-train", exc, cfg.paths.output_dir)
+        end_refused_job("effgrasp-train", exc, cfg.paths.output_dir, log_name)
+        return None
+    except Exception as exc:
+        if not in_multirun():
+            raise
+        end_failed_sweep_job("effgrasp-train", exc, cfg.paths.output_dir, log_name)  # the sweep goes on
         return None
     metric = cfg.get("optimized_metric")
     return summary["metrics"].get(metric) if metric else None
@@ -298,6 +274,7 @@ def _hydra_main(cfg: DictConfig) -> float | None:
 
 def main() -> None:
     """Console entry point."""
+    note_launch(sys.argv[1:])
     _hydra_main()
 
 

@@ -81,6 +81,19 @@ class GraspGenerationModule(L.LightningModule):
         self.seed = int(seed)
 
     # ------------------------------------------------------------------ data wiring
+    def check_cloud_size(self, num_points: int) -> None:
+        """Refuse clouds smaller than the encoder's first level groups (it would refuse
+        them itself, in a traceback from the first training step).
+
+        Raises:
+            ConfigError: naming data.num_points and the smallest size.
+        """
+        encoder = self.net.encoder.config
+        need = max(encoder.centroids[0], encoder.neighbours[0])
+        if num_points < need:
+            raise ConfigError(f"data.num_points={num_points}: expected an integer >= {need} (the first level of "
+                              f"the point-cloud encoder, model.net, groups {need} points)")
+
     def setup(self, stage: str) -> None:
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         if dm is None:
@@ -89,6 +102,7 @@ class GraspGenerationModule(L.LightningModule):
         if dm.state_dim != self.net.d_x:
             raise ValueError(f"the network models D = {self.net.d_x} but data '{dm.name}' with rotation={dm.rotation!r} "
                              f"yields D = {dm.state_dim}; set model.net.d_x={dm.state_dim} (or data.rotation)")
+        self.check_cloud_size(dm.num_points)
         self.lower.copy_(dm.lower)
         self.upper.copy_(dm.upper)
         self._warn_if_init_bounds_differ(dm.name)
@@ -179,6 +193,34 @@ class GraspGenerationModule(L.LightningModule):
                               f"weights (init_from=...)")
 
     # ------------------------------------------------------------------ optimisation
+    def check_optimizer(self, name: str = "optimizer") -> None:
+        """Build the optimiser (and scheduler) once on this module's parameters, so that a bad
+        setting is found before training: Lightning builds them inside `fit`, where
+        `lr=-1` is a 45-line traceback and `lr=abc` a TypeError that does not name lr.
+
+        Args:
+            name: how the user names the optimiser's section (`model.optimizer`); the
+                scheduler's is the same with `scheduler`.
+
+        Raises:
+            ConfigError: naming the setting and what was expected.
+        """
+        if self.optimizer_factory is None:
+            return
+        lr = getattr(self.optimizer_factory, "keywords", {}).get("lr")
+        if lr is not None and (isinstance(lr, bool) or not isinstance(lr, (int, float)) or not 0 < lr < float("inf")):
+            raise ConfigError(f"{name}.lr={lr!r}: expected a number > 0")
+        try:
+            optimizer = self.optimizer_factory(params=self.net.parameters())
+        except (TypeError, ValueError) as exc:  # torch's messages name the argument: "Invalid beta parameter ..."
+            raise ConfigError(f"{name}: {exc}") from exc
+        if self.scheduler_factory is not None:
+            scheduler_name = name.rpartition(".")[0] + ".scheduler" if "." in name else "scheduler"
+            try:
+                self.scheduler_factory(optimizer=optimizer)
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"{scheduler_name}: {exc}") from exc
+
     def configure_optimizers(self):
         factory = self.optimizer_factory or (lambda params: torch.optim.Adam(params, lr=1e-4))
         opt = factory(params=self.net.parameters())
