@@ -16,8 +16,11 @@ import time
 
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_warn
+from omegaconf import OmegaConf
 
-from .common import announce, guarded, shared_results
+from effgrasp.errors import ConfigError
+
+from .common import VARIANTS, announce, check_choice, check_int, guarded, setting_error, shared_results
 
 __all__ = ["SimulationEvalCallback"]
 
@@ -39,9 +42,24 @@ class SimulationEvalCallback(L.Callback):
     def __init__(self, workers: int | None = None, primary: str = "guided", protocol: dict | None = None,
                  engine: str = "pybullet", engine_settings: dict | None = None) -> None:
         super().__init__()
+        from effgrasp.sim import SimProtocol
         from effgrasp.sim.engines import engine_names
+        from effgrasp.sim.mujoco_world import MujocoSettings
 
-        engine_names(engine)  # an unknown engine fails when the callback is built
+        # Checked when the callback is built, not at the first evaluation, epochs in.
+        try:
+            engine_names(engine)
+        except ValueError:
+            raise setting_error("callbacks.sim_eval.engine", engine, "one of pybullet, mujoco, both") from None
+        check_choice("callbacks.sim_eval.primary", primary, VARIANTS)
+        if workers is not None:
+            check_int("callbacks.sim_eval.workers", workers, 1)
+        for key, build, value in (("protocol", SimProtocol.from_dict, protocol),
+                                  ("engine_settings", MujocoSettings.from_dict, engine_settings)):
+            try:
+                build(OmegaConf.to_container(value) if OmegaConf.is_config(value) else dict(value or {}))
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"callbacks.sim_eval.{key}: {' '.join(str(exc).split())}") from None
         self.workers, self.primary, self.protocol = workers, primary, dict(protocol or {})
         self.engine, self.engine_settings = engine, dict(engine_settings or {})
         self.latest: dict | None = None

@@ -1,8 +1,11 @@
-"""What the sim_eval callback logs: only what the metrics measured."""
+"""The sim_eval callback: what it logs (only what the metrics measured) and the settings it refuses."""
 
 from __future__ import annotations
 
-from callbacks.sim_eval import _loggable
+import pytest
+
+from callbacks.sim_eval import SimulationEvalCallback, _loggable
+from effgrasp.errors import ConfigError
 
 
 def test_div_is_not_logged_where_no_object_has_two_successful_grasps() -> None:
@@ -12,3 +15,17 @@ def test_div_is_not_logged_where_no_object_has_two_successful_grasps() -> None:
     assert _loggable(metrics) == {"suc6": 12.5, "suc1": 50.0, "pen_mm": 7.1}
     measured = {**metrics, "div": 0.21, "div_objects": 2, "valid": 3.0}
     assert _loggable(measured) == {"suc6": 12.5, "suc1": 50.0, "pen_mm": 7.1, "div": 0.21, "valid": 3.0}
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"engine": "bullet"}, "callbacks.sim_eval.engine='bullet': expected one of pybullet, mujoco, both"),
+    ({"primary": "guidd"}, "callbacks.sim_eval.primary='guidd': expected one of vanilla, guided"),
+    ({"workers": 0}, "callbacks.sim_eval.workers=0: expected an integer >= 1"),
+    ({"protocol": {"frction": 2.0}}, "callbacks.sim_eval.protocol: SimProtocol: unknown fields ['frction']"),
+    ({"engine_settings": {"timestepp": 0.01}}, "callbacks.sim_eval.engine_settings: MujocoSettings: unknown fields"),
+])
+def test_bad_settings_are_refused_when_the_callback_is_built(kwargs, message) -> None:
+    """An unknown protocol field failed only at the first evaluation, epochs into a run."""
+    with pytest.raises(ConfigError) as info:
+        SimulationEvalCallback(**kwargs)
+    assert message in str(info.value)
