@@ -1,5 +1,5 @@
 csv:
-  _target_: lightning.pytorch.loggers.CSVLogger
+  _target_: effgrasp.modules.csv_logger.ResumableCSVLogger  # keeps the rows of a run resumed in place
   save_dir: ${paths.output_dir}
   name: csv
   version: ""
