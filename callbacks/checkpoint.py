@@ -5,8 +5,8 @@ last). Lightning's `ModelCheckpoint(monitor="val/suc6")` raises on every other e
 ending the run; this one keeps its best-k on those epochs and still writes `last.ckpt`.
 
 The evaluation callbacks take tens of seconds after an epoch's last batch, before
-Lightning writes that epoch's `last.ckpt`; a Ctrl-C there lost the whole epoch. This one
-writes `last.ckpt` when interrupted in that validation: the training epoch is complete,
+Lightning writes that epoch's `last.ckpt`; a Ctrl-C (or a cluster's SIGTERM) there lost the
+whole epoch. This one writes `last.ckpt` when interrupted in that validation: the training epoch is complete,
 so a resumed run starts the next epoch with the weights an uninterrupted run has (the
 interrupted evaluation is not repeated). An interrupt inside a training epoch keeps the
 previous `last.ckpt`, as resuming mid-epoch would not replay the same batches.
@@ -19,6 +19,7 @@ from typing import Any
 import lightning as L
 from lightning.pytorch.callbacks import ModelCheckpoint as _LightningModelCheckpoint
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 __all__ = ["ModelCheckpoint"]
 
@@ -43,7 +44,7 @@ class ModelCheckpoint(_LightningModelCheckpoint):
 
     def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
         super().on_exception(trainer, pl_module, exception)
-        if not isinstance(exception, KeyboardInterrupt) or not self.save_last or not self.dirpath:
+        if not isinstance(exception, (KeyboardInterrupt, SIGTERMException)) or not self.save_last or not self.dirpath:
             return
         epoch_done = trainer.fit_loop.epoch_loop.batch_progress.is_last_batch
         if (trainer.state.fn == "fit" and trainer.validating and not trainer.sanity_checking and epoch_done

@@ -212,6 +212,25 @@ def test_an_interrupted_run_says_which_checkpoint_it_keeps(tmp_path) -> None:
     assert "no checkpoint was written yet" in interrupted_message(_interrupted(tmp_path / "c", _CtrlC(0, batch=1)))
 
 
+def test_a_sigterm_in_the_validation_after_an_epoch_keeps_that_epoch(tmp_path) -> None:
+    """A cluster's SIGTERM (Lightning's SIGTERMException) during the evaluation callbacks
+    lost the epoch just trained: only Ctrl-C wrote its last.ckpt."""
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+    class Sigterm(L.Callback):
+        def on_validation_epoch_end(self, trainer, pl_module) -> None:
+            if trainer.current_epoch == 1:
+                raise SIGTERMException
+
+    trainer = L.Trainer(max_epochs=4, limit_train_batches=2, limit_val_batches=1, logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                        callbacks=[Sigterm(), ModelCheckpoint(dirpath=tmp_path, save_last=True)],
+                        default_root_dir=tmp_path)
+    with pytest.raises(SIGTERMException):
+        trainer.fit(BoringModel())
+    assert torch.load(tmp_path / "last.ckpt", weights_only=False)["global_step"] == 4
+
+
 class _SigtermInLastValidation(L.Callback):
     """Sends this process SIGTERM in the validation after the last epoch (as `timeout` or a
     job scheduler does while the evaluation callbacks run)."""
