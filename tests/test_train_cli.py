@@ -285,3 +285,19 @@ def test_a_run_interrupted_after_training_writes_its_summary_and_resumes_in_plac
     assert summary["resumed_from"] == str(run / "checkpoints" / "last.ckpt") and summary["global_step"] == 4
     assert f"effgrasp-train: resuming from {run}/checkpoints/last.ckpt (trained 1 epoch, 2 steps)" in out
     assert f"resumed_from                 {run}/checkpoints/last.ckpt" in out
+
+
+def test_a_network_mismatch_names_the_keys_that_differ(tmp_path) -> None:
+    """Walkthrough: resuming with another network said only "another network config than
+    model.net", not what the checkpoint has."""
+    from effgrasp.cli.config import CONF_DIR
+    from effgrasp.cli.resume import _checked_checkpoint
+
+    cfg = _compose("train", ["experiment=quickstart", "model/net=paper"], tmp_path)
+    model = hydra.utils.instantiate(cfg.model)
+    with pytest.raises(UserError) as info:
+        _checked_checkpoint(CONF_DIR.parent / "checkpoints" / "synthetic_small.ckpt", model, "ckpt_path")
+    message = str(info.value)
+    assert "another network config than model.net (model.net." in message
+    assert "model.net.encoder.n_points: checkpoint 512, config 2048" in message
+    assert message.count("model.net.") == 3 and "; and 6 more;" in message  # three keys named, then the count

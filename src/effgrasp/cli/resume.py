@@ -70,8 +70,24 @@ def _checked_checkpoint(path: Path, model, option: str) -> dict:
                         f"use the matching model config (eff_fm for flow, ddpm for ddpm)")
     if meta.get("net_config") != model.net_config:
         raise UserError(f"{option}={path} was trained with another network config than model.net "
-                        f"(e.g. a different preset or data.rotation); use the config it was trained with")
+                        f"({_config_difference(meta.get('net_config'), model.net_config)}; e.g. a different "
+                        f"preset or data.rotation); use the config it was trained with")
     return data
+
+
+def _config_difference(saved, wanted, prefix: str = "model.net.", shown: int = 3) -> str:
+    """The first `shown` keys where two nested network configs differ, as
+    `model.net.unet.d_model: checkpoint 128, config 256`."""
+    def flat(config, keys=()) -> dict:
+        if not isinstance(config, dict):
+            return {keys: config}
+        return {k: v for key, value in config.items() for k, v in flat(value, (*keys, str(key))).items()}
+
+    old, new = flat(saved or {}), flat(wanted or {})
+    keys = sorted(set(old) | set(new), key=lambda k: ".".join(k))
+    differ = [k for k in keys if old.get(k) != new.get(k)]
+    text = "; ".join(f"{prefix}{'.'.join(k)}: checkpoint {old.get(k)!r}, config {new.get(k)!r}" for k in differ[:shown])
+    return text + (f"; and {len(differ) - shown} more" if len(differ) > shown else "")
 
 
 def _trained_so_far(data: dict) -> tuple[int, int]:
