@@ -223,3 +223,17 @@ def test_a_cloud_smaller_than_the_encoder_groups_is_refused_before_training(tmp_
     with pytest.raises(UserError, match=r"^data.num_points=64: expected an integer >= 128 "):
         train(cfg)
     assert not Path(cfg.paths.output_dir).exists()  # refused before the loggers wrote anything
+
+
+def test_the_run_config_is_logged_as_hyperparameters(tmp_path) -> None:
+    """Walkthrough: tensorboard/hparams.yaml was {}: no setting of the run reached the loggers."""
+    from lightning.pytorch.loggers import CSVLogger
+
+    from effgrasp.cli.train import _log_config
+
+    cfg = _compose("train", TINY, tmp_path)
+    logger = CSVLogger(tmp_path, name="csv", version="")
+    _log_config([logger], cfg)
+    text = (tmp_path / "csv" / "hparams.yaml").read_text()
+    assert "guidance:" in text and "num_proposals: 64" in text and "batch_size: 4" in text
+    assert "\npaths:" not in text and not text.startswith("paths:")  # the paths group names this machine

@@ -125,6 +125,7 @@ def train(cfg: DictConfig) -> dict:
     except Exception as exc:  # config and data problems: one clear line, not a traceback
         raise unwrap_instantiation_error(exc) from exc
 
+    _log_config(loggers, cfg)
     if resume:
         print(f"effgrasp-train: resuming from {resume[0]} (trained {resume[1]} epoch{'s' * (resume[1] != 1)}, "
               f"{resume[2]} steps)", flush=True)
@@ -151,6 +152,18 @@ def train(cfg: DictConfig) -> dict:
     if finished is not None:
         raise SystemExit(130)
     return summary
+
+
+def _log_config(loggers: list, cfg: DictConfig) -> None:
+    """The run's resolved config as the loggers' hyperparameters (TensorBoard's HPARAMS tab,
+    the CSV logger's hparams.yaml): the module keeps its own out of them (`logger=False`),
+    and they were empty. The `paths` group is left out: it names this machine, not the experiment."""
+    if not loggers:
+        return
+    config = OmegaConf.to_container(cfg, resolve=True)
+    config.pop("paths", None)
+    for logger in loggers:
+        logger.log_hyperparams(config)
 
 
 def _summary(cfg: DictConfig, trainer, seconds: float, ckpt_path: str | None, init_path: str | None,
