@@ -49,7 +49,6 @@ _LIMITS = {
     "trainer.check_val_every_n_epoch": (int, lambda v: v >= 1, "an integer >= 1, or null"),
     "trainer.limit_train_batches": (float, lambda v: v > 0 and (_whole(v) or v <= 1),
                                     "a number > 0 (a whole number of batches, or a fraction of the epoch up to 1.0)"),
-    "data.num_workers": (int, lambda v: v >= 0, "an integer >= 0 (0: load in the main process)"),
     # The module checks its `nfe` too, but knows it by that bare name only.
     "sampler.nfe": (int, lambda v: v >= 1, "an integer >= 1"),
 }
