@@ -23,6 +23,7 @@ from data_modules.checks import SPLITS
 from effgrasp.energy import PhysicsEnergy
 from effgrasp.errors import ConfigError
 from effgrasp.io.grasps import hand_record, load_object, save_grasps
+from effgrasp.sampling import check_guidance_factory
 
 from .common import announce, check_choice, check_int, due, guarded, run_dir, setting_error, shared_results
 
@@ -38,19 +39,6 @@ def _checked_urdf(key: str, path: str | None) -> str | None:
     if not expanded.is_file():
         raise setting_error(key, str(path), "a hand URDF file or null; there is no such file")
     return str(expanded)
-
-
-def _check_guidance(guidance: Callable | None) -> None:
-    """Build the guidance once with a stand-in energy, so that a setting out of range
-    (guidance.scale=-1) fails now. The sampler builds it with each object's energy."""
-    if guidance is None:
-        return
-    if not callable(guidance):
-        raise setting_error("guidance", guidance, "a guidance factory (a config with _partial_: true) or null")
-    try:
-        guidance(lambda x: x.sum(-1))
-    except ConfigError as exc:  # messages start with the argument's name: make it the key
-        raise ConfigError(f"guidance.{exc}") from exc
 
 
 class GuidedSamplingCallback(L.Callback):
@@ -98,7 +86,7 @@ class GuidedSamplingCallback(L.Callback):
         self.n_surface_points = check_int(f"{key}.n_surface_points", n_surface_points, 1)
         self.seed = check_int(f"{key}.seed", seed, 0)
         self.hand_urdf = _checked_urdf(f"{key}.hand_urdf", hand_urdf)
-        _check_guidance(guidance)
+        check_guidance_factory(guidance)
         self.variants = {"vanilla": None} | ({"guided": guidance} if guidance is not None else {})
         self.energy = energy or PhysicsEnergy()
         self.keep_trajectories = bool(keep_trajectories)

@@ -18,7 +18,7 @@ from typing import Callable
 import torch
 
 from .energy import PhysicsEnergy, SamplerSpaceEnergy, to_canonical_states
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .flow import METHODS, GaussianDiffusion, LinearPath, check_ddpm_guidance, sample_ode
 from .hand.normalization import denormalize, normalize
 from .hand.rotation import matrix_to_rot6d, random_rotation_matrix, rot6d_to_matrix
@@ -97,6 +97,31 @@ def check_count(name: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
         raise ConfigError(f"{name} must be an integer >= 1, got {value!r}")
     return int(value)
+
+
+def check_guidance_factory(factory: Callable | None, key: str = "guidance") -> None:
+    """Build a guidance factory once with a stand-in energy, so that a setting out of range
+    (guidance.tau=0), unknown or missing fails before any sampling (the sampler builds it
+    again with each object's energy). effgrasp-sample and the training callbacks call it.
+
+    Args:
+        factory: what the `guidance` config built (a functools.partial of a guidance), or None.
+        key: the config key, for the message.
+
+    Raises:
+        ConfigError: not callable, or a bad, unknown or missing guidance setting, as one
+            line starting with the key (`guidance.tau must be finite and > 0 ...`).
+    """
+    if factory is None:
+        return
+    if not callable(factory):
+        raise ConfigError(f"{key}={factory!r}: expected a guidance factory (a config with _partial_: true) or null")
+    try:
+        factory(lambda x: x.new_zeros(x.shape[:-1]))
+    except InputError as exc:  # the guidances' messages start with the argument's name: make it the key
+        raise ConfigError(f"{key}.{' '.join(str(exc).split())}") from exc
+    except TypeError as exc:  # an unknown or missing argument, e.g. +guidance.foo=1
+        raise ConfigError(f"{key}: {' '.join(str(exc).split())}") from exc
 
 
 def orthonormal_states(states: torch.Tensor) -> torch.Tensor:

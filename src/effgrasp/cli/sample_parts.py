@@ -70,23 +70,11 @@ def build_section(section: str, cfg: DictConfig) -> Any:
 
 
 def check_guidance(factory: Any) -> None:
-    """Build the guidance partial once with a stand-in energy, so that its settings are
-    checked (e.g. guidance.tau=0) before a checkpoint is loaded or a grasp is sampled.
+    """`effgrasp.sampling.check_guidance_factory` on the `guidance` config, before a
+    checkpoint is loaded or a grasp is sampled."""
+    from effgrasp.sampling import check_guidance_factory
 
-    Args:
-        factory: what the `guidance` config built (a functools.partial of a guidance).
-
-    Raises:
-        ConfigError: not callable, or a bad, unknown or missing guidance setting.
-    """
-    if not callable(factory):
-        raise ConfigError(f"guidance must build a guidance object (a _partial_: true config), got {factory!r}")
-    try:
-        factory(lambda x: x.new_zeros(x.shape[:-1]))
-    except InputError as exc:
-        raise ConfigError(f"guidance: {one_line(exc)}") from exc
-    except TypeError as exc:  # an unknown or missing argument, e.g. +guidance.foo=1
-        raise ConfigError(f"guidance: {one_line(exc)}") from exc
+    check_guidance_factory(factory)
 
 
 def check_for_kind(cfg: DictConfig, ckpt: Path, guidance: Any) -> None:
