@@ -237,3 +237,15 @@ def test_the_run_config_is_logged_as_hyperparameters(tmp_path) -> None:
     text = (tmp_path / "csv" / "hparams.yaml").read_text()
     assert "guidance:" in text and "num_proposals: 64" in text and "batch_size: 4" in text
     assert "\npaths:" not in text and not text.startswith("paths:")  # the paths group names this machine
+
+
+def test_files_dated_a_few_ms_before_the_launch_are_still_this_runs(tmp_path) -> None:
+    """A CI run failed on it: the kernel dates files by a coarse clock, 2-5 ms behind
+    time.time(), so a directory Hydra made just after the launch looked older than it."""
+    run_dirs.note_launch([])
+    _hydra_made(tmp_path / "new")
+    just_before = run_dirs._launch["time"] - 0.01
+    for p in [*(tmp_path / "new").rglob("*"), tmp_path / "new"]:
+        os.utime(p, (just_before, just_before))
+    run_dirs.note_job_start(tmp_path / "new", "t.log")
+    assert run_dirs.remove_refused_run_dir(tmp_path / "new", "t.log") and not (tmp_path / "new").exists()

@@ -150,6 +150,10 @@ def find_last_checkpoint(log_dir: str | Path, task_name: str, overrides: list[st
 #: directory held when the job started.
 _launch: dict = {"time": time.time(), "named_existing": set(), "job_start": None}
 _HYDRA_FILES = frozenset({"config.yaml", "hydra.yaml", "overrides.yaml"})
+#: File times come from the kernel's coarse clock, 2-5 ms behind `time.time()` here (a file
+#: made right after the launch was dated before it: a CI run failed on that), and some
+#: filesystems keep whole seconds; a folder this much older than the launch still counts.
+_CLOCK_SLACK_S = 2.0
 
 
 def note_launch(argv: list[str]) -> None:
@@ -184,7 +188,7 @@ def _holds_only_hydra_files(run_dir: Path, log_name: str) -> bool:
     """Whether `run_dir` holds nothing but `.hydra/` (its three files), `log_name` and empty
     folders, all changed since this process started (a folder's time changes when an entry
     is made in it, so an older one held them before)."""
-    started = _launch["time"]
+    started = _launch["time"] - _CLOCK_SLACK_S
     try:
         entries = list(run_dir.iterdir())
         hydra = run_dir / ".hydra"
