@@ -206,7 +206,7 @@ def test_a_sweep_with_a_refused_job_and_a_job_that_raised_still_writes_its_table
     with no summary.csv / summary.md."""
     proc = _cli("effgrasp-train", ["-m", *TINY, "model.optimizer.lr=-1,1e-4",
                                    "+callbacks.boom._target_=test_train_refusals._Boom"], tmp_path)
-    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert proc.returncode == 1, proc.stderr[-2000:]  # a job failed on a bug, not only on a user error
     (sweep,) = (tmp_path / "logs" / "quickstart" / "multiruns").iterdir()
     rows = {r["job"]: r for r in collect_rows(sweep)}
     assert rows[0]["status"] == "failed: model.optimizer.lr=-1: expected a number > 0"

@@ -252,7 +252,7 @@ def end_failed_sweep_job(prog: str, exc: BaseException, run_dir: str | Path, log
 
     logging.getLogger(__name__).exception(f"{prog}: this sweep job raised")
     log = Path(run_dir) / log_name
-    end_job(prog, f"{type(exc).__name__}: {one_line(exc)} (traceback in {log})", run_dir)
+    end_job(prog, f"{type(exc).__name__}: {one_line(exc)} (traceback in {log})", run_dir, bug=True)
 
 
 def end_refused_job(prog: str, exc: BaseException, run_dir: str | Path, log_name: str) -> None:

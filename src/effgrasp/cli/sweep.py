@@ -35,12 +35,13 @@ def in_multirun() -> bool:
     return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
 
 
-def end_job(prog: str, exc: BaseException, job_dir: str | Path) -> None:
+def end_job(prog: str, exc: BaseException | str, job_dir: str | Path, bug: bool = False) -> None:
     """End a job on a user error (bad settings or data): one line on stderr, exit 2.
 
     In a sweep the other jobs still run: the error is printed, recorded in the job's
-    `FAILURE_FILE` for the summary table, and the sweep ends with status 2 once every
-    job has run (`SweepSummary`).
+    `FAILURE_FILE` for the summary table, and the sweep ends once every job has run
+    (`SweepSummary`): with status 2, or 1 where a job failed on a bug (`bug`: it raised
+    something other than a user error), as a single run's traceback ends.
     """
     from ..atomic import atomic_write_json
     from .errors import fail, one_line, report
@@ -48,7 +49,7 @@ def end_job(prog: str, exc: BaseException, job_dir: str | Path) -> None:
     if not in_multirun():
         fail(prog, exc)
     report(prog, exc)
-    atomic_write_json(Path(job_dir) / FAILURE_FILE, {"error": one_line(exc)})
+    atomic_write_json(Path(job_dir) / FAILURE_FILE, {"error": one_line(exc), "bug": bool(bug)})
 
 
 def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
@@ -130,4 +131,12 @@ class SweepSummary(Callback):
         if failed:
             print(f"{len(failed)} of {len(rows)} jobs failed (jobs {', '.join(map(str, failed))}); "
                   f"their errors are above and in the table", file=sys.stderr, flush=True)
-            raise SystemExit(2)
+            raise SystemExit(1 if any(_failed_on_a_bug(sweep_dir / str(job)) for job in failed) else 2)
+
+
+def _failed_on_a_bug(job_dir: Path) -> bool:
+    """Whether a failed job raised something other than a user error (`end_job(bug=True)`)."""
+    try:
+        return bool(json.loads((job_dir / FAILURE_FILE).read_text()).get("bug"))
+    except (OSError, ValueError):
+        return False
