@@ -123,10 +123,11 @@ class SimulationEvalCallback(L.Callback):
 
 
 def _loggable(metrics: dict) -> dict[str, float]:
-    """The METRICS that `metrics` measured. Div needs two Suc.6 grasps of one object:
-    with none (`div_objects` 0) the metrics' 0.0 is no spread, and a logged 0 would draw
-    a false drop in TensorBoard's curve (effgrasp-eval prints "-")."""
+    """The METRICS that `metrics` measured: an unmeasured Div (`div_measured`) logged as
+    0 would draw a false drop in TensorBoard's curve (effgrasp-eval prints "-")."""
+    from effgrasp.sim.report import div_measured
+
     out = {key: float(metrics[key]) for key in METRICS if metrics.get(key) is not None}
-    if not metrics.get("div_objects", 1):
+    if not div_measured(metrics):
         out.pop("div", None)
     return out

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["div_text", "engine_rows", "engines_of", "iter_rows", "object_warnings", "pen_text", "per_grasp_rows",
-           "resample_advice", "sim_summary", "write_json"]
+__all__ = ["div_measured", "div_text", "engine_rows", "engines_of", "iter_rows", "object_warnings", "pen_text",
+           "per_grasp_rows", "resample_advice", "sim_summary", "write_json"]
 
 
 def per_grasp_rows(rows: Sequence[dict], index: np.ndarray, objects: Sequence[dict]) -> list[dict]:
@@ -75,13 +75,17 @@ def pen_text(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}"
 
 
-def div_text(metrics: dict) -> str:
-    """Div (rad) of a metrics dict or row as the tables show it: "0.210", or "-" where undefined.
+def div_measured(metrics: dict) -> bool:
+    """Whether a metrics dict's (or row's, or summary's) `div` is a measured spread. Div
+    needs two Suc.6 grasps of one object; with none such (`div_objects` 0) the JSON's 0.0
+    is not one. Dicts without `div_objects` (older files) count as measured."""
+    return bool(metrics.get("div_objects", 1))
 
-    Div needs two Suc.6 grasps of one object; with none such (`div_objects` 0) the JSON's
-    0.0 is not a measured spread.
-    """
-    return f"{metrics['div']:.3f}" if metrics.get("div_objects", 1) else "-"
+
+def div_text(metrics: dict) -> str:
+    """Div (rad) of a metrics dict or row as the tables show it: "0.210", or "-" where
+    undefined (:func:`div_measured`)."""
+    return f"{metrics['div']:.3f}" if div_measured(metrics) else "-"
 
 
 def engines_of(metrics: dict) -> list[str]:

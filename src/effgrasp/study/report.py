@@ -15,6 +15,7 @@ import numpy as np
 
 from ..atomic import atomic_write_bytes
 from ..errors import InputError
+from ..sim.report import div_measured
 
 __all__ = ["bootstrap_ci", "paired_difference_ci", "per_object_values", "update_results_md", "write_reports",
            "PAPER_DEXGRASPNET"]
@@ -91,8 +92,7 @@ def _table(records: list[dict], extra: list[tuple[str, str]] | None = None) -> s
     for r in records:
         sim = r.get("sim", {})
         cells = [r["label"], *[_metric_cell(r, key) for key, _ in METRICS], _fmt(sim.get("pen_mm"), 2),
-                 # Div is undefined (not 0) where no object has two successful grasps
-                 _fmt(sim.get("div") if sim.get("div_objects", 1) else None, 3), _fmt(sim.get("agreement")), _fmt(r.get("ms_per_grasp")),
+                 _fmt(sim.get("div") if div_measured(sim) else None, 3), _fmt(sim.get("agreement")), _fmt(r.get("ms_per_grasp")),
                  str(sim.get("n", "-"))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
